@@ -15,16 +15,30 @@ File layout (opens as is in Foxglove and PlotJuggler):
 
 Log times are ``t0_ns + round(t * 1e9)`` for samples (``t`` is the sample's first field, in s).
 
-Crash safety: the chunk in progress is finalized and the file flushed to the OS every
-``FLUSH_PERIOD_S`` of sample time (and whenever a chunk reaches ``CHUNK_SIZE_BYTES``), so a
-killed run loses at most about one second of samples; :func:`read_messages` reads such a file
-(no summary, possibly a torn last record) up to its last complete chunk.
+Crash safety: the chunk in progress is finalized, written and fsynced (``fdatasync``) every
+``FLUSH_PERIOD_S`` of sample time, so a killed run or a power loss loses at most about one
+second of samples; :func:`read_messages` reads such a file (no summary, possibly a torn last
+record) up to its last complete chunk, and ``hil recover`` (:mod:`hil.recover`) finishes it.
+
+Files are created exclusively: a recording is never overwritten.
+
+A full disk (or any ``OSError`` writing the file) stops the recording, never the caller: the
+file is cut back to its last complete chunk and finished there (or, if even the summary cannot
+be written, left cut at that chunk, readable by :func:`read_messages` and ``hil recover``),
+:attr:`McapRecorder.failure` says what happened, and every later write is a no-op.
+
+The mcap ``Writer`` writes into an in-memory sink; only the recorder touches the file, at the
+flush points, with explicit offsets. So the recorder always knows the offset of the last
+complete chunk on disk, and a failed write leaves nothing behind in a Python buffer that a
+later flush or close could append at the wrong place.
 """
 from __future__ import annotations
 
 import datetime as _dt
+import errno as _errno
 import json
 import math
+import os
 import struct
 import time
 import types
@@ -33,11 +47,14 @@ from typing import Any, Self
 
 from mcap.exceptions import EndOfFile
 from mcap.reader import NonSeekingReader
-from mcap.records import Message
+from mcap.records import Channel, Message, Schema
 from mcap.writer import CompressionType, Writer
 
+from hil.recover import DataIndex
+
 FLUSH_PERIOD_S = 1.0
-"""Sample time between forced chunk flushes: the most a killed run loses."""
+"""Sample time between forced chunk flushes and fsyncs: the most a killed run or a power loss
+loses."""
 CHUNK_SIZE_BYTES = 1 << 20
 """Upper bound on an (uncompressed) chunk; at 1 kHz with ~20 fields a second is ~0.3 MB."""
 PROFILE = ""
@@ -159,18 +176,59 @@ def _object_schema(title: str, description: str) -> bytes:
     return json.dumps({"title": title, "type": "object", "description": description}).encode()
 
 
+class _Sink:
+    """The mcap Writer's output stream: bytes collect here until the recorder writes them."""
+
+    def __init__(self) -> None:
+        self._buf = bytearray()
+        self._pos = 0
+
+    def write(self, data: bytes | bytearray | memoryview) -> int:
+        self._buf += data
+        self._pos += len(data)
+        return len(data)
+
+    def tell(self) -> int:
+        return self._pos
+
+    def flush(self) -> None:
+        """Nothing: the recorder decides when bytes reach the file."""
+
+    def take(self) -> bytes:
+        data = bytes(self._buf)
+        self._buf.clear()
+        return data
+
+
+def _errno_text(err: OSError) -> str:
+    name = _errno.errorcode.get(err.errno or 0)
+    text = err.strerror or str(err)
+    return f"{text} ({name})" if name else text
+
+
 class McapRecorder:
     """Writes one run's MCAP file.
 
     Args:
-        path: output file (created or truncated).
+        path: output file; created, never overwritten.
         rig: rig name, for the metadata record.
         controller: controller name, for the metadata record.
         fields: sample field names; ``fields[0]`` must be ``"t"`` (sample time in s).
         metadata: extra string pairs for the metadata record.
 
+    Attributes:
+        failure: None while recording; once writing the file failed (disk full, file too
+            large, I/O error), a message naming the path, the error and how many samples the
+            file keeps. From then on every write method and ``finish()`` is a no-op. Cheap to
+            poll after each drain.
+        failure_errno: the errno of that failure, or None.
+        samples_written: samples handed to ``write_samples`` (before a failure).
+
     Raises:
         ValueError: if fields is empty, has duplicates, or does not start with ``"t"``.
+        FileExistsError: if path exists: recordings are never overwritten.
+        OSError: if the file cannot be created or its header written (the empty file is
+            removed again); the run has not started, so this is raised, not recorded.
     """
 
     def __init__(self, path: str, *, rig: str, controller: str, fields: Sequence[str],
@@ -190,32 +248,62 @@ class McapRecorder:
         keys = [json.dumps(f).replace("%", "%%") for f in fields]
         self._template = "{" + ",".join(f"{k}:%r" for k in keys) + "}"
         self._text_template = "{" + ",".join(f"{k}:%s" for k in keys) + "}"
-        self._file = open(path, "wb")
-        try:
-            self._writer = Writer(self._file, chunk_size=CHUNK_SIZE_BYTES,
-                                  compression=CompressionType.ZSTD)
-            self._start(rig, controller, metadata)
-        except BaseException:
-            self._file.close()
-            raise
+        self.failure: str | None = None
+        self.failure_errno: int | None = None
+        self.samples_written = 0
         self._seq = 0
         self._flush_at_s: float | None = None
-        self.samples_written = 0
         self._finished = False
+        # Its own chunks, just written: indexed from their headers and message indexes.
+        self._index = DataIndex(trust_chunks=True)
+        self._sink = _Sink()
+        try:
+            self._file = open(path, "xb", buffering=0)
+        except FileExistsError:
+            raise FileExistsError(_errno.EEXIST, f"recording {path} already exists: recordings "
+                                  "are never overwritten; choose a new path", path) from None
+        self._fd = self._file.fileno()
+        try:
+            self._writer = Writer(self._sink, chunk_size=CHUNK_SIZE_BYTES,
+                                  compression=CompressionType.ZSTD)
+            self._start(rig, controller, metadata)
+            self._commit()
+            _fsync_dir(path)
+        except OSError as err:
+            self._file.close()
+            os.unlink(path)  # created exclusively just now: it holds nothing of anybody's
+            raise OSError(err.errno, f"cannot start recording {path}: "
+                          f"{_errno_text(err)}", path) from err
+        except BaseException:
+            self._file.close()
+            os.unlink(path)
+            raise
 
     def _start(self, rig: str, controller: str, metadata: Mapping[str, str]) -> None:
         fields = self.fields
         self._writer.start(profile=PROFILE, library="force-hil")
-        tele_schema = self._writer.register_schema(
-            "hil.Telemetry", "jsonschema", json.dumps(telemetry_schema(fields)).encode())
-        stats_schema = self._writer.register_schema(
-            "hil.Stats", "jsonschema", _object_schema(
-                "hil.Stats", "loop timing: ticks, misses, lateness_us {p50, p99, p999, max}, ..."))
-        event_schema = self._writer.register_schema(
-            "hil.Event", "jsonschema", _object_schema("hil.Event", "a runtime event"))
+        schemas = (
+            ("hil.Telemetry", json.dumps(telemetry_schema(fields)).encode()),
+            ("hil.Stats", _object_schema(
+                "hil.Stats", "loop timing: ticks, misses, lateness_us {p50, p99, p999, max}, ...")),
+            ("hil.Event", _object_schema("hil.Event", "a runtime event")))
+        self._schema_records = [(self._writer.register_schema(name, "jsonschema", data), name,
+                                 data) for name, data in schemas]
+        tele_schema, stats_schema, event_schema = (r[0] for r in self._schema_records)
         self._tele = self._writer.register_channel(TELEMETRY_TOPIC, "json", tele_schema)
         self._stats = self._writer.register_channel(STATS_TOPIC, "json", stats_schema)
         self._event = self._writer.register_channel(EVENT_TOPIC, "json", event_schema)
+        # The writer puts schemas and channels into the first chunk; the failure path's
+        # summary lists them even if that chunk never reached the disk.
+        self._index.schemas.update(
+            (sid, Schema(id=sid, data=data, encoding="jsonschema", name=name))
+            for sid, name, data in self._schema_records)
+        self._index.channels.update(
+            (cid, Channel(id=cid, topic=topic, message_encoding="json", metadata={},
+                          schema_id=sid))
+            for cid, topic, sid in ((self._tele, TELEMETRY_TOPIC, tele_schema),
+                                    (self._stats, STATS_TOPIC, stats_schema),
+                                    (self._event, EVENT_TOPIC, event_schema)))
         now_ns = time.time_ns()
         meta = {
             "rig": rig,
@@ -226,6 +314,58 @@ class McapRecorder:
         }
         meta.update({str(k): str(v) for k, v in metadata.items()})
         self._writer.add_metadata("hil", meta)
+
+    def _commit(self) -> None:
+        """Write what the mcap Writer produced since the last commit, then fdatasync it.
+
+        Called only at record boundaries (after ``Writer.flush()`` or ``finish()``), so on
+        success the file ends with a complete record and ``self._index.end`` is that offset.
+
+        Raises:
+            OSError: from the write or the sync; the file may then hold a partial commit
+                beyond ``self._index.end``.
+        """
+        data = self._sink.take()
+        if data:
+            view = memoryview(data)
+            done = 0
+            while done < len(view):
+                # pwrite at explicit offsets: a short write (EFBIG at the limit) is resumed
+                # exactly, and nothing depends on the file position after a failure.
+                done += os.pwrite(self._fd, view[done:], self._index.end + done)
+        _datasync(self._fd)
+        if data:
+            # Indexed only once durable: after a failed sync the last durable chunk is the
+            # one the failure path cuts back to.
+            self._index.feed(data, self._index.end)
+
+    def _fail(self, err: OSError, doing: str) -> None:
+        """Stop recording: finish the file at its last complete chunk, set ``failure``."""
+        self._finished = True
+        end = self._index.end
+        kept = self._index.message_counts.get(self._tele, 0)
+        try:
+            os.ftruncate(self._fd, end)  # frees the partial chunk's bytes
+            tail = self._index.finish_bytes()
+            done = 0
+            while done < len(tail):
+                done += os.pwrite(self._fd, tail[done:], end + done)
+            _datasync(self._fd)
+            state = "finished there"
+        except OSError as err2:
+            try:
+                os.ftruncate(self._fd, end)
+            except OSError:
+                pass  # nothing else to try: the readers stop at the first torn record anyway
+            state = (f"left without a summary ({_errno_text(err2)}): read it with "
+                     "hil.recording.read_messages or finish it with `hil recover`")
+        finally:
+            self._sink = _Sink()  # drop whatever the writer still had for the file
+            self._file.close()
+        self.failure_errno = err.errno
+        self.failure = (f"recording {self.path} stopped: {_errno_text(err)} while {doing}; the "
+                        f"file keeps {kept} of {self.samples_written} samples, up to its last "
+                        f"complete chunk, and was {state}")
 
     def _encode(self, row: Sequence[float]) -> bytes:
         if math.isfinite(sum(row)):
@@ -241,10 +381,15 @@ class McapRecorder:
             t0_ns: epoch of t = 0, in ns (log_time = t0_ns + t).
             texts: optionally ``number_texts(row)`` of every row, already computed.
 
+        Every ``FLUSH_PERIOD_S`` of sample time the chunk is written and fsynced; an
+        ``OSError`` doing so stops the recording (see :attr:`failure`) instead of raising.
+
         Raises:
             ValueError: if a row has the wrong number of values, texts does not match rows,
-                or after ``finish()``.
+                or after ``finish()`` (not after a failure: then this is a no-op).
         """
+        if self.failure is not None:
+            return
         if self._finished:
             raise ValueError(f"recorder {self.path} is finished: cannot write samples")
         if texts is not None and len(texts) != len(rows):
@@ -272,10 +417,18 @@ class McapRecorder:
         if self._flush_at_s is None:
             self._flush_at_s = t + FLUSH_PERIOD_S
         elif t >= self._flush_at_s:
-            self._writer.flush()
             self._flush_at_s = t + FLUSH_PERIOD_S
+            try:
+                self._writer.flush()
+                self._commit()
+            except OSError as err:
+                self._fail(err, "writing a chunk")
 
     def _write_json(self, channel: int, d: Mapping[str, Any], log_time_ns: int) -> None:
+        # Messages only reach the in-memory chunk here (the file is written at the flush
+        # points), so there is no OSError to catch; after a failure this is a no-op.
+        if self.failure is not None:
+            return
         if self._finished:
             raise ValueError(f"recorder {self.path} is finished: cannot write messages")
         self._writer.add_message(channel, int(log_time_ns), encode_json(d), int(log_time_ns))
@@ -288,7 +441,7 @@ class McapRecorder:
             log_time_ns: its log time, ns since the Unix epoch.
 
         Raises:
-            ValueError: after ``finish()``.
+            ValueError: after ``finish()`` (not after a failure: then this is a no-op).
             TypeError: if d is not JSON-serializable.
         """
         self._write_json(self._stats, d, log_time_ns)
@@ -301,18 +454,30 @@ class McapRecorder:
             log_time_ns: its log time, ns since the Unix epoch.
 
         Raises:
-            ValueError: after ``finish()``.
+            ValueError: after ``finish()`` (not after a failure: then this is a no-op).
             TypeError: if d is not JSON-serializable.
         """
         self._write_json(self._event, d, log_time_ns)
 
     def finish(self) -> None:
-        """Write the last chunk, the summary and the index, and close the file (idempotent)."""
+        """Write the last chunk, the summary and the index, and close the file (idempotent).
+
+        An ``OSError`` here stops the recording as in ``write_samples`` (the file is finished
+        at its last complete chunk, :attr:`failure` is set); it is not raised. A no-op after a
+        failure.
+        """
         if self._finished:
             return
         self._finished = True
         try:
+            # The last chunk first, committed on its own: if the summary then does not fit,
+            # the failure path still keeps the chunk.
+            self._writer.flush()
+            self._commit()
             self._writer.finish()
+            self._commit()
+        except OSError as err:
+            self._fail(err, "finishing the file")
         finally:
             self._file.close()
 
@@ -321,6 +486,25 @@ class McapRecorder:
 
     def __exit__(self, *exc: object) -> None:
         self.finish()
+
+
+# fdatasync: the data and the file size, without the timestamps; fsync where it is missing.
+_datasync = getattr(os, "fdatasync", os.fsync)
+
+
+def _fsync_dir(path: str) -> None:
+    # The new file's directory entry must survive a power loss too. Best effort: some
+    # filesystems refuse fsync on a directory, and the data fsyncs still hold.
+    try:
+        fd = os.open(os.path.dirname(os.path.abspath(path)), os.O_RDONLY | os.O_DIRECTORY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def read_messages(path: str, topics: Sequence[str] | None = None

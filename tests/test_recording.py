@@ -173,3 +173,17 @@ def test_killed_writer_leaves_readable_chunks(tmp_path: Path) -> None:
                  if topic == TELEMETRY_TOPIC]
     assert 0 < len(torn_rows) < len(recovered)
     assert [tuple(m[k] for k in FIELDS) for m in torn_rows] == expected[:len(torn_rows)]
+
+
+def test_existing_file_is_never_overwritten(tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    path.write_bytes(b"an earlier run")
+    with pytest.raises(FileExistsError, match=rf"recording {path} already exists: recordings "
+                                              "are never overwritten"):
+        McapRecorder(str(path), rig="r", controller="c", fields=FIELDS)
+    assert path.read_bytes() == b"an earlier run"
+    # /dev/full exists too: refused before a byte is written, whatever the device does
+    with pytest.raises(FileExistsError, match="/dev/full"):
+        McapRecorder("/dev/full", rig="r", controller="c", fields=FIELDS)
+    with McapRecorder(str(tmp_path / "new.mcap"), rig="r", controller="c", fields=FIELDS) as rec:
+        assert rec.failure is None
