@@ -80,6 +80,7 @@ class CspSlaveTwin:
         following_error_window_m: float = 0.005,
         watchdog_s: float = 0.1,
         name: str = "SIM-CSP",
+        quick_stop_ramp_s: float = 0.02,
     ) -> None:
         """Create a powered-up slave in INIT and NOT READY TO SWITCH ON.
 
@@ -87,6 +88,8 @@ class CspSlaveTwin:
             counts_per_m: Encoder counts per metre of axis travel (> 0).
             following_error_window_m: |demand - actual| that faults the drive with 0x8611 (> 0).
             watchdog_s: Simulated time without new outputs in OP that trips the SM watchdog (> 0).
+            quick_stop_ramp_s: How long QUICK STOP ACTIVE lasts before the automatic transition 12 to
+                SWITCH ON DISABLED (option codes 1-4: the quick-stop deceleration), s.
             name: Slave name as pysoem reports it (at most 31 ASCII characters).
 
         Raises:
@@ -113,6 +116,15 @@ class CspSlaveTwin:
         self._state = p402.State.NOT_READY_TO_SWITCH_ON
         self._error_code = 0
         self._pending_fault: int | None = None
+        self._pending_drop: p402.State | None = None  # a state the drive falls to by itself (sim_)
+        self._extra_bits = 0  # statusword bits forced on by sim_following_error / sim_internal_limit
+        # option codes 1-4 stop on a ramp before disabling (transition 12): the drive stays in QUICK
+        # STOP ACTIVE that long, as a real drive does while it decelerates
+        self._quick_stop_ramp_s = quick_stop_ramp_s
+        self._qs_until_s = 0.0
+        self._t_s = 0.0
+        self._limited = False  # a limit of the drive's own clamped the target this cycle
+        self._prev_demand: tuple[int | None, float] = (None, 0.0)
         self._rx_buffer = ecat.pack_outputs(0, 0)
         self._new_outputs = False
         self._outputs_valid = False
@@ -154,6 +166,12 @@ class CspSlaveTwin:
         od[(p402.OBJ_QUICK_STOP_OPTION_CODE, 0)].value = 2  # quick-stop ramp, then SWITCH ON DISABLED
         od[(p402.OBJ_FOLLOWING_ERROR_WINDOW, 0)].value = window_counts
         od[(p402.OBJ_SUPPORTED_MODES, 0)].value = p402.SUPPORTED_MODE_CSP_BIT
+        # the drive's own limits: unlimited until the master writes them (0x6080 = 0: no limit)
+        od[(p402.OBJ_SOFTWARE_POSITION_LIMIT, 0)] = _Entry("B", "ro", 2)
+        od[(p402.OBJ_SOFTWARE_POSITION_LIMIT, 1)] = _Entry("i", "rw", ecat.I32_MIN)
+        od[(p402.OBJ_SOFTWARE_POSITION_LIMIT, 2)] = _Entry("i", "rw", ecat.I32_MAX)
+        od[(p402.OBJ_MAX_MOTOR_SPEED, 0)] = _Entry("I", "rw", 0)
+        od[(p402.OBJ_MAX_TORQUE, 0)] = _Entry("H", "rw", 0)
         return od
 
     # ----- slave interface used by the wires (the ESC and its mailbox) -----
@@ -297,11 +315,14 @@ class CspSlaveTwin:
             controlword, self._target_counts = ecat.unpack_outputs(self._rx_buffer)
             command = p402.decode_controlword(controlword, self._controlword)
             self._controlword = controlword
+        fresh = self._new_outputs
         self._new_outputs = False
+        self._t_s = t_s
         self._step_state_machine(command, applied)
         self._follows = False
+        self._limited = False
         if self._state is p402.State.OPERATION_ENABLED and self._mode() == p402.CSP:
-            demand_m = self._target_counts / self._counts_per_m
+            demand_m = self._limit_demand(t_s, fresh) / self._counts_per_m
             window_m = int(self._od[(p402.OBJ_FOLLOWING_ERROR_WINDOW, 0)].value) / self._counts_per_m
             if abs(demand_m - self.position_actual_m) > window_m:
                 self._fault(_FAULT_FOLLOWING_ERROR)
@@ -311,8 +332,31 @@ class CspSlaveTwin:
                 self._follows = True
         else:
             self.position_demand_m = self.position_actual_m  # not following: hold where it is
+            self._prev_demand = (None, t_s)  # a drive enabled again starts its speed limit afresh
         if self._al_state in (ecat.SAFEOP_STATE, ecat.OP_STATE):
             self._inputs = ecat.pack_inputs(self._statusword(), self._actual_counts())
+
+    def _limit_demand(self, t_s: float, fresh: bool) -> int:
+        """The target as the drive lets it through: inside 0x607D, and moving from the previous
+        demand at most 0x6080 counts/s over the time since the previous new target (the
+        interpolation period the master gives by how often it sends). Sets internal limit (bit 11)
+        while it clamps, as drives do."""
+        target = self._target_counts
+        lo = int(self._od[(p402.OBJ_SOFTWARE_POSITION_LIMIT, 1)].value)
+        hi = int(self._od[(p402.OBJ_SOFTWARE_POSITION_LIMIT, 2)].value)
+        if lo < hi and not lo <= target <= hi:
+            target, self._limited = min(max(target, lo), hi), True
+        vmax = int(self._od[(p402.OBJ_MAX_MOTOR_SPEED, 0)].value)
+        prev, t_prev = self._prev_demand
+        if fresh or prev is None:
+            if vmax > 0 and prev is not None and target != prev:
+                step = vmax * max(t_s - t_prev, 1e-4)
+                if abs(target - prev) > step:
+                    target, self._limited = round(prev + math.copysign(step, target - prev)), True
+            self._prev_demand = (target, t_s)
+        elif prev is not None:
+            target = prev  # no new outputs: hold the last demand the limits let through
+        return target
 
     def _step_state_machine(self, command: p402.Command | None, applied: bool) -> None:
         state = self._state
@@ -320,8 +364,19 @@ class CspSlaveTwin:
         if self._pending_fault is not None:
             self._fault(self._pending_fault)
             self._pending_fault = None
+        elif self._pending_drop is not None:
+            if state in _ENABLED_STATES or state in _VOLTAGE_STATES:
+                # quick stop (transition 11) only from OPERATION ENABLED; a dropped enable from any
+                # state with voltage (transitions 7, 9, 10, 12 as the drive does them itself)
+                if self._pending_drop is p402.State.QUICK_STOP_ACTIVE and state is not p402.State.OPERATION_ENABLED:
+                    self._state = p402.State.SWITCH_ON_DISABLED
+                else:
+                    self._state = self._pending_drop
+                    self._qs_until_s = self._t_s + self._quick_stop_ramp_s
+            self._pending_drop = None
         elif state in p402.AUTOMATIC_TRANSITIONS and (
-            state is not p402.State.QUICK_STOP_ACTIVE or quick_stop_option in p402.QUICK_STOP_OPTIONS_TO_DISABLED
+            state is not p402.State.QUICK_STOP_ACTIVE
+            or (quick_stop_option in p402.QUICK_STOP_OPTIONS_TO_DISABLED and self._t_s >= self._qs_until_s)
         ):
             self._state = p402.AUTOMATIC_TRANSITIONS[state][0]
         elif command is not None:
@@ -333,6 +388,8 @@ class CspSlaveTwin:
                 return
             if number == 15:
                 self._error_code = 0
+            if number == 11:
+                self._qs_until_s = self._t_s + self._quick_stop_ramp_s
             self._state = target
         elif not applied and state in _ENABLED_STATES:
             self._fault(_FAULT_COMMUNICATION_LOST)
@@ -353,6 +410,31 @@ class CspSlaveTwin:
         if not (isinstance(code, int) and 0 < code <= 0xFFFF):
             raise ValueError(f"fault code {code!r}: expected a non-zero u16 CiA 402 error code")
         self._pending_fault = code
+
+    def sim_quick_stop(self) -> None:
+        """The drive's quick-stop input trips: OPERATION ENABLED -> QUICK STOP ACTIVE on the next
+        cycle (transition 11), then on to SWITCH ON DISABLED as option code 0x605A says. No fault."""
+        self._pending_drop = p402.State.QUICK_STOP_ACTIVE
+
+    def sim_drop_enable(self) -> None:
+        """The enable (or STO) input drops: the power stage goes off and the drive falls to SWITCH ON
+        DISABLED on the next cycle without a fault, as a drive does when its enable is removed."""
+        self._pending_drop = p402.State.SWITCH_ON_DISABLED
+
+    def sim_following_error(self, on: bool = True) -> None:
+        """Set (or clear) statusword bit 13, following error, without faulting: a drive whose
+        following-error reaction is configured as a warning."""
+        self._set_bit(p402.SW_FOLLOWING_ERROR, on)
+
+    def sim_internal_limit(self, on: bool = True) -> None:
+        """Set (or clear) statusword bit 11, internal limit active: a limit inside the drive clamps
+        the command."""
+        self._set_bit(p402.SW_INTERNAL_LIMIT, on)
+
+    def _set_bit(self, bit: int, on: bool) -> None:
+        if not isinstance(on, bool):
+            raise ValueError(f"on = {on!r}: expected True or False")
+        self._extra_bits = self._extra_bits | bit if on else self._extra_bits & ~bit
 
     def sim_disconnect(self) -> None:
         """Cut the slave off the line: frames no longer reach it (working counter drops)."""
@@ -438,4 +520,6 @@ class CspSlaveTwin:
             word |= p402.SW_DRIVE_FOLLOWS_COMMAND
         if state in p402.FAULT_STATES and self._error_code == _FAULT_FOLLOWING_ERROR:
             word |= p402.SW_FOLLOWING_ERROR
-        return word
+        if self._limited:
+            word |= p402.SW_INTERNAL_LIMIT
+        return word | self._extra_bits

@@ -45,6 +45,8 @@ process exits (CPython gh-82300, fixed by ``track=False`` in 3.13).
 """
 from __future__ import annotations
 
+import os
+import secrets
 import struct
 import sys
 import threading
@@ -103,6 +105,9 @@ class ShmWireHost:
             FileExistsError: If a block with that name exists.
         """
         self._twin = twin
+        if name is None:
+            # named like the runtime's rings (HIL_SHM_PREFIX, default "hil"): whose block it is shows
+            name = f"{os.environ.get('HIL_SHM_PREFIX', 'hil')}-wire-{secrets.token_hex(6)}"
         self._shm: SharedMemory | None = SharedMemory(name=name, create=True, size=BLOCK_SIZE)
         self.name = self._shm.name
         buf = self._shm.buf

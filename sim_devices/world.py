@@ -21,7 +21,9 @@ the whole profile is shifted so that its point at s = 0 lies at x = start_gap_m)
 distance), ``noise_std_N`` (per-component sensor noise), ``ft_offset_N`` (static sensor offset on
 the force axis, N), ``axis`` (table: ``bandwidth_hz``, ``damping_ratio``, ``delay_s``), ``faults``
 (table, for rehearsing failures: ``ft_silent_at_s`` the sensor stops sending, ``axis_fault_at_s``
-with ``axis_fault_code`` the drive faults, default 0x2310 over-current; simulated time).
+with ``axis_fault_code`` the drive faults, default 0x2310 over-current; ``inject``, a list of
+``"DEVICE:FAULT[=ARG]@SECONDS"`` strings for any fault of ``sim_devices.faults.CATALOGUE``, as
+``hil run --fault`` takes them; simulated time).
 """
 from __future__ import annotations
 
@@ -30,12 +32,12 @@ import os
 import time
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
-from multiprocessing.synchronize import Event
 from typing import Any, Mapping
 
 from drivers.kwr75 import protocol as kwr75_protocol
 from sim_devices.ethercat_master import LocalWire
 from sim_devices.ethercat_twin import CspSlaveTwin
+from sim_devices.faults import FaultSchedule, FaultSpec, make_fault, parse_fault
 from sim_devices.kwr75_twin import Kwr75Twin
 from sim_devices.physics import Environment, ForceAxisPlant, PositionAxis, make_rng
 from sim_devices.surfaces import surface_from_config
@@ -63,9 +65,8 @@ class Scenario:
     axis_bandwidth_hz: float = 30.0
     axis_damping_ratio: float = 0.9
     axis_delay_s: float = 0.002
-    ft_silent_at_s: float = math.inf
-    axis_fault_at_s: float = math.inf
-    axis_fault_code: int = 0x2310
+    #: every fault to fire, from the ``faults`` table and ``hil run --fault``
+    injections: tuple[FaultSpec, ...] = ()
 
 
 _LIMITS: dict[str, tuple[float, float]] = {
@@ -91,10 +92,14 @@ def _num(key: str, v: Any, lo: float, hi: float) -> float:
     return float(v)
 
 
-def check_scenario(d: Mapping[str, Any], seed: int | None = None) -> Scenario:
-    """Validate a scenario table; ValueError messages read ``key = value: expected ...``."""
+def check_scenario(d: Mapping[str, Any], seed: int | None = None, faults: tuple[FaultSpec, ...] = ()) -> Scenario:
+    """Validate a scenario table; ValueError messages read ``key = value: expected ...``.
+
+    ``faults`` are added to the table's own (``hil run --fault``).
+    """
     d = dict(d)
     kw: dict[str, Any] = {}
+    injections: list[FaultSpec] = list(faults)
     if "seed" in d:
         s = d.pop("seed")
         if isinstance(s, bool) or not isinstance(s, int) or s < 0:
@@ -123,20 +128,32 @@ def check_scenario(d: Mapping[str, Any], seed: int | None = None) -> Scenario:
         fl = d.pop("faults")
         if not isinstance(fl, Mapping):
             raise ValueError(f"faults = {fl!r}: expected a table with ft_silent_at_s, axis_fault_at_s, axis_fault_code")
+        known = ("ft_silent_at_s", "axis_fault_at_s", "axis_fault_code", "inject")
         for k, v in fl.items():
-            if k in ("ft_silent_at_s", "axis_fault_at_s"):
-                kw[k] = _num(f"faults.{k}", v, 0.0, 1.0e6)
-            elif k == "axis_fault_code":
-                if isinstance(v, bool) or not isinstance(v, int) or not 0 < v <= 0xFFFF:
-                    raise ValueError(f"faults.axis_fault_code = {v!r}: expected a CiA 402 error code in [1, 0xFFFF]")
-                kw[k] = v
-            else:
-                raise ValueError(f"faults.{k} = {v!r}: expected one of ft_silent_at_s, axis_fault_at_s, axis_fault_code (unknown key)")
+            if k not in known:
+                raise ValueError(f"faults.{k} = {v!r}: expected one of {', '.join(known)} (unknown key)")
+        if "ft_silent_at_s" in fl:
+            injections.append(make_fault("ft", "silent", None, _num("faults.ft_silent_at_s", fl["ft_silent_at_s"], 0.0, 1.0e6),
+                                         where="faults.ft_silent_at_s"))
+        code = fl.get("axis_fault_code", 0x2310)
+        if isinstance(code, bool) or not isinstance(code, int) or not 0 < code <= 0xFFFF:
+            raise ValueError(f"faults.axis_fault_code = {code!r}: expected a CiA 402 error code in [1, 0xFFFF]")
+        if "axis_fault_at_s" in fl:
+            injections.append(make_fault("axis", "fault", code, _num("faults.axis_fault_at_s", fl["axis_fault_at_s"], 0.0, 1.0e6),
+                                         where="faults.axis_fault_at_s"))
+        inject = fl.get("inject", [])
+        if not isinstance(inject, list) or not all(isinstance(x, str) for x in inject):
+            raise ValueError(f"faults.inject = {inject!r}: expected a list of strings such as [\"axis:quick_stop@2.5\"]")
+        for text in inject:
+            try:
+                injections.append(parse_fault(text))
+            except ValueError as err:
+                raise ValueError(f"faults.inject = {text!r}: expected a valid fault ({err})") from None
     for k, v in d.items():
         if k not in _LIMITS:
             raise ValueError(f"{k} = {v!r}: expected one of seed, surface, axis, faults, {', '.join(_LIMITS)} (unknown key)")
         kw[k] = _num(k, v, *_LIMITS[k])
-    return Scenario(**kw)
+    return Scenario(injections=tuple(injections), **kw)
 
 
 class SimWorld:
@@ -166,8 +183,7 @@ class SimWorld:
         self.slave.position_actual_m = 0.0
         self.t_s = 0.0
         self._k = 0  # device steps done
-        self._ft_silenced = False
-        self._axis_faulted = False
+        self.faults = FaultSchedule(sc.injections)
 
     def local_wire(self) -> LocalWire:
         return LocalWire(self.slave)
@@ -188,12 +204,7 @@ class SimWorld:
             self.slave.cycle(tk)
             demand = self.slave.position_demand_m
             self.axis.set_target(self.plant.x_m if demand is None else demand)
-            if tk >= self.scenario.ft_silent_at_s and not self._ft_silenced:
-                self._ft_silenced = True
-                self.ft.sim_drop_frames(2**62)
-            if tk >= self.scenario.axis_fault_at_s and not self._axis_faulted:
-                self._axis_faulted = True
-                self.slave.sim_inject_fault(self.scenario.axis_fault_code)
+            self.faults.step(tk, self.ft, self.slave)
             self.ft.service()
             n = self._rng.normal(0.0, noise, 6) if noise > 0 else (0.0,) * 6
             f = self.plant.f_N
@@ -221,14 +232,25 @@ class _Traversed:
         return self._s.slope(s_m) if s_m < self._end else 0.0
 
 
+#: slots of the world process's status array (a shared ``RawArray('d')`` the runtime reads)
+STATUS_MAX_LAG_S, STATUS_RESYNCS, STATUS_FAULTS_FIRED, STATUS_T_S, STATUS_SIZE = 0, 1, 2, 3, 4
+
+
 def run_world_process(
-    scenario: Scenario, counts_per_m: float, conn: Connection, stop: Event, cpu: int | None = None,
-    pacing: str = "sleep",
+    scenario: Scenario, counts_per_m: float, conn: Connection, stop: Connection, cpu: int | None = None,
+    pacing: str = "sleep", status: Any = None,
 ) -> None:
     """Process main for real-time simulation: the world paced by the wall clock at 1 kHz.
 
     Sends ``{"ft_port": path, "axis_wire": name}`` through ``conn`` once the twins are up, then
-    runs until ``stop`` is set or the parent dies.
+    runs until something arrives on ``stop`` (the read end of a pipe), the pipe's other end is
+    closed, or the parent dies. A pipe, not a ``multiprocessing.Event``: an Event's internal lock
+    held by a process that is killed or stopped hangs every other user of it for good.
+
+    ``status``, if given, is a shared ``RawArray('d', STATUS_SIZE)`` the world keeps current: its
+    worst lateness behind the wall clock (s), how often it resynchronised after falling behind,
+    how many scheduled faults have fired, and its time. The runtime reads it to tell a stalled
+    simulation apart from a fault of the controller or the loop.
 
     ``pacing``: "sleep" (default) sleeps to each device step; "spin" busy-waits. Measured on the
     2-vCPU CI VMs, spinning keeps this vCPU at 100 % and the host then steals more from the
@@ -245,11 +267,18 @@ def run_world_process(
     # behind by more than this, drop the lag instead of catching up: a catch-up burst runs its
     # steps without fresh outputs, and a burst near the slave's 100 ms SM watchdog trips it
     resync_after_s = 0.02
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent coordinates the stop
+    # the parent coordinates the stop: a terminal's signals reach the whole process group, and a
+    # world that died of SIGHUP (or froze on SIGTSTP) would leave its shared memory behind
+    for sig in (signal.SIGINT, signal.SIGHUP, signal.SIGQUIT, signal.SIGTSTP, signal.SIGTTIN, signal.SIGTTOU):
+        signal.signal(sig, signal.SIG_IGN)
     if pacing not in ("sleep", "spin"):
         raise ValueError(f"pacing = {pacing!r}: expected 'sleep' or 'spin'")
+    pr_set_name = 15
     try:  # best effort: the default 50 µs slack would make every step late by up to that much
-        ctypes.CDLL(None).prctl(pr_set_timerslack, ctypes.c_ulong(slack_ns), 0, 0, 0)
+        libc = ctypes.CDLL(None)
+        libc.prctl(pr_set_timerslack, ctypes.c_ulong(slack_ns), 0, 0, 0)
+        # /proc/<pid>/comm = hil-world, so ps, top and a test can tell the processes apart
+        libc.prctl(pr_set_name, ctypes.c_char_p(b"hil-world"), 0, 0, 0)
     except (OSError, AttributeError):
         pass
     if cpu is not None:
@@ -264,7 +293,8 @@ def run_world_process(
         conn.send({"ft_port": world.ft.port_path, "axis_wire": host.name})
         t0 = time.perf_counter()
         n = 0
-        while not stop.is_set() and os.getppid() == parent:
+        max_lag = 0.0
+        while os.getppid() == parent and not stop.poll():
             n += 1
             deadline = t0 + n * DEVICE_STEP_S
             delay = deadline - time.perf_counter()
@@ -276,9 +306,17 @@ def run_world_process(
                         pass
             elif delay < -resync_after_s:  # fell far behind (machine stalled): resynchronise, do not burst
                 t0 += -delay
+                if status is not None:
+                    status[STATUS_RESYNCS] += 1
+            if status is not None and -delay > max_lag:
+                max_lag = -delay
+                status[STATUS_MAX_LAG_S] = max_lag
             host.service()
             world.advance_to(time.perf_counter() - t0)
             host.service()
+            if status is not None:
+                status[STATUS_FAULTS_FIRED] = len(world.faults.fired)
+                status[STATUS_T_S] = world.t_s
     finally:
         host.close()
         world.close()

@@ -12,6 +12,8 @@ from collections.abc import Iterator
 from multiprocessing.shared_memory import SharedMemory
 from typing import Any
 
+import struct
+
 import pytest
 
 from drivers.cia402 import protocol as p402
@@ -172,18 +174,34 @@ def test_commanded_moves_are_read_back(up: Any) -> None:
     assert twin.sim_state.target_counts == round(targets[-1] * CPM)
 
 
-def test_bring_up_resets_a_fault_first(rig: Any) -> None:
+def test_bring_up_refuses_a_drive_in_fault_naming_the_code(rig: Any) -> None:
+    """A fault present before the run is not cleared silently: refused, with its code and text."""
+    twin, _, driver, wait = rig
+    twin.sim_inject_fault(0x4310)
+    for _ in range(3):
+        wait()
+    with pytest.raises(DriveFaultError, match=r"at bring-up: not reset .*--reset-faults.*0x4310: drive over-temperature"):
+        driver.bring_up(wait)
+    assert not [s for s in wait.history if s.controlword & 0x80]  # no fault reset was sent
+    assert twin.sim_state.cia402_state is State.FAULT and twin.sim_state.error_code == 0x4310
+    assert driver.fault_resets == []
+
+
+def test_bring_up_resets_a_fault_when_asked_and_records_it(rig: Any) -> None:
     twin, _, driver, wait = rig
     twin.sim_inject_fault(0x4310)
     for _ in range(3):
         wait()
     assert twin.sim_state.cia402_state is State.FAULT and twin.sim_state.error_code == 0x4310
-    driver.bring_up(wait)
+    driver.bring_up(wait, reset_faults=True)
     states = [s.cia402_state for s in wait.history]
     assert State.FAULT in states and states[-1] is State.OPERATION_ENABLED
     resets = [s for s in wait.history if s.controlword & 0x80]
     assert resets and resets[0].cia402_state is State.SWITCH_ON_DISABLED  # transition 15
     assert twin.sim_state.error_code == 0
+    (reset,) = driver.fault_resets
+    assert "reset 1" in reset and "0x4310" in reset
+    assert driver.fault is None  # a reset asked for is history, not the run's fault
 
 
 def test_wrong_al_transitions_are_refused() -> None:
@@ -228,8 +246,11 @@ def test_wrong_cia402_commands_are_ignored(up: Any) -> None:
         master.receive_processdata()
         return p402.decode_statusword(ecat.unpack_inputs(slave.input)[0])
 
-    assert command(0x000B) is State.QUICK_STOP_ACTIVE  # quick stop is active low (transition 11)
-    assert command(0x000B) is State.SWITCH_ON_DISABLED  # option code 2: automatic 12
+    # quick stop is active low (transition 11); option code 2 decelerates for the twin's 20 ms
+    # quick-stop ramp, then the automatic transition 12
+    states = [command(0x000B) for _ in range(25)]
+    assert states[0] is State.QUICK_STOP_ACTIVE and states[-1] is State.SWITCH_ON_DISABLED
+    assert 19 <= states.index(State.SWITCH_ON_DISABLED) <= 21
     assert command(0x000F) is State.SWITCH_ON_DISABLED  # enable operation ignored here
     assert command(0x0007) is State.SWITCH_ON_DISABLED  # switch on ignored here
     assert command(0x0080) is State.SWITCH_ON_DISABLED  # fault reset without a fault: no change
@@ -433,7 +454,7 @@ def test_restart_after_fault_resets_it(up: Any) -> None:
     master.open("sim")
     again = CspAxisDriver(master, counts_per_m=CPM)
     try:
-        again.bring_up(wait)
+        again.bring_up(wait, reset_faults=True)
         assert twin.sim_state.cia402_state is State.OPERATION_ENABLED and twin.sim_state.error_code == 0
     finally:
         again.disable(wait)
@@ -581,3 +602,53 @@ def test_across_processes_over_shared_memory() -> None:
 def test_shm_client_rejects_a_missing_block() -> None:
     with pytest.raises(FileNotFoundError):
         ShmWireClient(f"hil_ecat_missing_{secrets.token_hex(4)}")
+
+
+# ----- the drive's own limits (CiA 402 0x607D, 0x6080) -----
+
+
+def test_limits_are_written_into_the_drive_and_it_keeps_to_them() -> None:
+    """A drive that holds its own limits outlives a dead or wrong runtime without exceeding them."""
+    from drivers.ethercat.driver import DriveLimits
+
+    limits = DriveLimits(x_min_m=0.019, x_max_m=0.0205, max_speed_m_per_s=0.05)
+    twin, _, driver, wait = make_rig(limits=limits)
+    try:
+        driver.bring_up(wait)
+        read = lambda index, sub: struct.unpack("<i" if sub else "<I", bytes(twin.sdo_read(index, sub)[1]))[0]
+        assert (read(0x607D, 1), read(0x607D, 2)) == (190_000, 205_000)
+        assert read(0x6080, 0) == 500_000  # 0.05 m/s at 1e7 counts/m
+        sample = tick(driver, wait)
+        assert sample.problem is None
+        # within the speed limit: 0.04 mm per 1 ms cycle is 0.04 m/s
+        for k in range(1, 6):
+            sample = tick(driver, wait, START_M + k * 4e-5)
+        assert twin.position_demand_m == pytest.approx(START_M + 5 * 4e-5)
+        # a command beyond the software limit: the drive clamps it and says so (bit 11)
+        x = START_M + 5 * 4e-5
+        for _ in range(40):
+            x = min(x + 4e-5, 0.0210)
+            sample = tick(driver, wait, x)
+        assert twin.position_demand_m == pytest.approx(0.0205)
+        sample = driver.read()
+        assert sample.problem is not None and "internal limit active" in sample.problem and sample.obeys
+        driver.write(sample.position_m)
+        wait()
+    finally:
+        driver.disable(wait)
+
+
+def test_the_drive_speed_limit_clamps_a_jump() -> None:
+    from drivers.ethercat.driver import DriveLimits
+
+    twin, _, driver, wait = make_rig(limits=DriveLimits(x_min_m=0.0, x_max_m=0.05, max_speed_m_per_s=0.01))
+    try:
+        driver.bring_up(wait)
+        tick(driver, wait)
+        tick(driver, wait, START_M + 0.001)  # 1 mm in one 1 ms cycle: 1 m/s asked, 0.01 m/s allowed
+        assert twin.position_demand_m == pytest.approx(START_M + 1e-5, abs=2e-7)
+        assert driver.read().statusword & 0x0800
+        driver.write(START_M + 0.001)
+        wait()
+    finally:
+        driver.disable(wait)

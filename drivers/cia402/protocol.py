@@ -292,6 +292,9 @@ OBJ_POSITION_ACTUAL: Final = 0x6064
 OBJ_FOLLOWING_ERROR_WINDOW: Final = 0x6065
 OBJ_VELOCITY_ACTUAL: Final = 0x606C
 OBJ_TARGET_TORQUE: Final = 0x6071
+OBJ_MAX_TORQUE: Final = 0x6072  # u16, per mille of the motor's rated torque
+OBJ_SOFTWARE_POSITION_LIMIT: Final = 0x607D  # sub 1 min, sub 2 max: int32 position units
+OBJ_MAX_MOTOR_SPEED: Final = 0x6080  # u32, velocity units (here counts/s)
 OBJ_TARGET_POSITION: Final = 0x607A
 OBJ_INTERPOLATION_PERIOD: Final = 0x60C2
 OBJ_FOLLOWING_ERROR_ACTUAL: Final = 0x60F4
@@ -330,6 +333,40 @@ OBJECTS: Final[dict[int, ObjectInfo]] = {
 }
 
 SUPPORTED_MODE_CSP_BIT: Final = 0x0080  # 0x6502 bit for CSP (canopen p402 SUPPORTED)
+
+
+def limit_writes(min_counts: int, max_counts: int, max_speed_counts_per_s: int,
+                 max_torque_permille: int | None = None) -> tuple[tuple[int, int, bytes], ...]:
+    """The SDO writes that put the runtime's limits into the drive itself.
+
+    A drive that holds its own software position limits (0x607D), maximum motor speed (0x6080)
+    and, where given, maximum torque (0x6072) keeps to them even when the runtime above it is dead
+    or wrong.
+
+    Args:
+        min_counts: lowest allowed position, counts (int32).
+        max_counts: highest allowed position, counts (int32, > min_counts).
+        max_speed_counts_per_s: highest allowed speed, counts/s (u32, > 0).
+        max_torque_permille: highest torque, per mille of rated (u16, > 0), or None to leave it.
+
+    Returns:
+        (index, subindex, data) tuples to send in order.
+
+    Raises:
+        ValueError: a value out of its type's range, or min >= max.
+    """
+    if not -(2**31) <= min_counts < max_counts <= 2**31 - 1:
+        raise ValueError(f"software position limits [{min_counts}, {max_counts}] counts: expected int32 min < max")
+    if not 0 < max_speed_counts_per_s <= 2**32 - 1:
+        raise ValueError(f"max motor speed {max_speed_counts_per_s} counts/s: expected a u32 > 0")
+    writes = [(OBJ_SOFTWARE_POSITION_LIMIT, 1, struct.pack("<i", min_counts)),
+              (OBJ_SOFTWARE_POSITION_LIMIT, 2, struct.pack("<i", max_counts)),
+              (OBJ_MAX_MOTOR_SPEED, 0, struct.pack("<I", max_speed_counts_per_s))]
+    if max_torque_permille is not None:
+        if not 0 < max_torque_permille <= 0xFFFF:
+            raise ValueError(f"max torque {max_torque_permille} per mille: expected a u16 > 0")
+        writes.append((OBJ_MAX_TORQUE, 0, struct.pack("<H", max_torque_permille)))
+    return tuple(writes)
 
 
 def pack_object(index: int, value: int) -> bytes:

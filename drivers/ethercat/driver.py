@@ -45,6 +45,69 @@ class AxisSample:
     statusword: int
     state: p402.State
     wkc: int
+    #: why the drive can no longer be trusted to follow, or None while it is healthy
+    problem: str | None = None
+    #: the drive is in OPERATION ENABLED and takes position commands
+    obeys: bool = True
+
+
+#: what leaving OPERATION ENABLED without a FAULT usually means, per state reached
+_LEFT_ENABLED_WHY = {
+    p402.State.QUICK_STOP_ACTIVE: "a quick stop (the drive's quick-stop input or a quick-stop command)",
+    p402.State.SWITCH_ON_DISABLED: "the enable was dropped (STO, an enable input, or a disable from another master)",
+    p402.State.READY_TO_SWITCH_ON: "the power stage was switched off (a shutdown from another master or the drive's panel)",
+    p402.State.SWITCHED_ON: "operation was disabled (a disable-operation from another master, or halt logic)",
+    p402.State.NOT_READY_TO_SWITCH_ON: "the drive restarted",
+}
+#: statusword bits that make a drive in OPERATION ENABLED untrustworthy (CiA 402 0x6041)
+_BAD_BITS = ((p402.SW_FOLLOWING_ERROR, "following error (statusword bit 13)"),
+             (p402.SW_INTERNAL_LIMIT, "internal limit active (statusword bit 11: a position, speed or torque limit "
+                                      "in the drive clamps the command)"))
+_BAD_MASK = p402.SW_FOLLOWING_ERROR | p402.SW_INTERNAL_LIMIT
+_QUICK_STOPPING = frozenset({p402.State.OPERATION_ENABLED, p402.State.QUICK_STOP_ACTIVE})
+
+
+@dataclass(frozen=True)
+class DriveLimits:
+    """Limits the runtime writes into the drive (SI units; converted with counts_per_m).
+
+    The supervisor keeps commands inside the workspace and below the speed limit; these are the
+    backstop for when the runtime itself is dead or wrong, so they sit just outside the
+    supervisor's (the workspace widened by the position tolerance, the speed by a margin): a
+    healthy run never touches them.
+    """
+
+    x_min_m: float
+    x_max_m: float
+    max_speed_m_per_s: float
+    max_torque_permille: int | None = None
+
+    def writes(self, counts_per_m: float) -> tuple[tuple[int, int, bytes], ...]:
+        """The SDO writes, in counts and counts/s."""
+        return p402.limit_writes(math.floor(self.x_min_m * counts_per_m), math.ceil(self.x_max_m * counts_per_m),
+                                 math.ceil(self.max_speed_m_per_s * counts_per_m), self.max_torque_permille)
+
+
+def parse_url(url: str) -> tuple[str, int]:
+    """Split ``ethercat://<interface>?slave=<n>`` into interface name and 1-based slave position.
+
+    Opens nothing, so ``hil check`` can call it before any hardware is touched.
+
+    Raises:
+        ValueError: naming what is wrong and the expected form.
+    """
+    form = "ethercat://<interface>?slave=<position 1..>"
+    parts = urllib.parse.urlsplit(url)
+    if parts.scheme != "ethercat" or not parts.netloc or parts.path not in ("", "/") or parts.fragment:
+        raise ValueError(f"EtherCAT URL {url!r}: expected {form}")
+    query = urllib.parse.parse_qs(parts.query, keep_blank_values=True)
+    unknown = sorted(set(query) - {"slave"})
+    if unknown:
+        raise ValueError(f"EtherCAT URL {url!r}: unknown option(s) {', '.join(unknown)}: expected {form}")
+    raw = query.get("slave", ["1"])[-1]
+    if not raw.isdigit() or int(raw) < 1:
+        raise ValueError(f"EtherCAT URL {url!r}: slave={raw!r}: expected a position >= 1 ({form})")
+    return urllib.parse.unquote(parts.netloc), int(raw)
 
 
 class CspAxisDriver:
@@ -58,6 +121,7 @@ class CspAxisDriver:
         counts_per_m: float,
         device: str = "axis",
         max_step_m: float | None = None,
+        limits: DriveLimits | None = None,
     ) -> None:
         """Wrap an opened master.
 
@@ -68,6 +132,8 @@ class CspAxisDriver:
             device: Name used in error messages.
             max_step_m: If given (> 0), ``write`` refuses a command further than this from the
                 previous one.
+            limits: If given, written into the drive at bring-up (CiA 402 0x607D, 0x6080, 0x6072)
+                so the drive keeps to them even if the runtime dies.
 
         Raises:
             ValueError: If a parameter is out of range.
@@ -81,6 +147,7 @@ class CspAxisDriver:
         self._master = master
         self._slave_index = slave_index
         self._counts_per_m = float(counts_per_m)
+        self._limits = limits
         self._device = device
         self._max_step_m = max_step_m
         self._slave: Any = None
@@ -92,10 +159,15 @@ class CspAxisDriver:
         self._fault_code: int | None = None
         self.fault: DriveFaultError | None = None
         self.disable_problems: tuple[DeviceError, ...] = ()
+        #: one text per fault reset done at bring-up (only with reset_faults)
+        self.fault_resets: list[str] = []
+        self._reset_faults = False
+        self._run_cw = p402.CW_ENABLE_OPERATION  # the controlword every cyclic write carries
 
     @classmethod
     def from_url(
-        cls, url: str, *, counts_per_m: float, device: str = "axis", max_step_m: float | None = None
+        cls, url: str, *, counts_per_m: float, device: str = "axis", max_step_m: float | None = None,
+        limits: DriveLimits | None = None,
     ) -> CspAxisDriver:
         """Open a real EtherCAT interface with pysoem.
 
@@ -113,18 +185,7 @@ class CspAxisDriver:
             ValueError: If the URL is malformed.
             TransportError: If pysoem is missing or the interface cannot be opened.
         """
-        form = "ethercat://<interface>?slave=<position 1..>"
-        parts = urllib.parse.urlsplit(url)
-        if parts.scheme != "ethercat" or not parts.netloc or parts.path not in ("", "/") or parts.fragment:
-            raise ValueError(f"EtherCAT URL {url!r}: expected {form}")
-        query = urllib.parse.parse_qs(parts.query, keep_blank_values=True)
-        unknown = sorted(set(query) - {"slave"})
-        if unknown:
-            raise ValueError(f"EtherCAT URL {url!r}: unknown option(s) {', '.join(unknown)}: expected {form}")
-        raw = query.get("slave", ["1"])[-1]
-        if not raw.isdigit() or int(raw) < 1:
-            raise ValueError(f"EtherCAT URL {url!r}: slave={raw!r}: expected a position >= 1 ({form})")
-        ifname = urllib.parse.unquote(parts.netloc)
+        ifname, position = parse_url(url)
         try:
             import pysoem  # optional extra: imported only when real hardware is asked for
         except ImportError as err:
@@ -136,11 +197,12 @@ class CspAxisDriver:
             raise TransportError(
                 f"{url}: cannot open interface {ifname!r}: {err} (SOEM needs root or CAP_NET_RAW)", device=device
             ) from err
-        return cls(master, slave_index=int(raw) - 1, counts_per_m=counts_per_m, device=device, max_step_m=max_step_m)
+        return cls(master, slave_index=position - 1, counts_per_m=counts_per_m, device=device, max_step_m=max_step_m,
+                   limits=limits)
 
     # ----- start -----
 
-    def bring_up(self, wait_cycle: Callable[[], None]) -> None:
+    def bring_up(self, wait_cycle: Callable[[], None], *, reset_faults: bool = False) -> None:
         """Configure the slave, take it to OP and the drive to OPERATION ENABLED.
 
         Holds target position = position actual throughout, so enabling never moves the axis.
@@ -150,12 +212,18 @@ class CspAxisDriver:
         Args:
             wait_cycle: Called between process-data cycles: sleeps one period in real time, or
                 advances the simulated world one period in lockstep.
+            reset_faults: A drive found in FAULT is reset (at most FAULT_RESET_ATTEMPTS times,
+                each recorded in ``fault_resets``). Without it a faulted drive is refused: a fault
+                present before the run is a cause someone must look at, not something to clear
+                silently.
 
         Raises:
             TransportError: Too few slaves, or the process image is not this rig's.
             DeviceStateError: A state was refused; DeviceTimeoutError: not reached in time.
-            DriveFaultError: The drive stays in FAULT after fault resets.
+            DriveFaultError: The drive is in FAULT and ``reset_faults`` is False, or it stays in
+                FAULT after fault resets.
         """
+        self._reset_faults = reset_faults
         if self._closed:
             raise DeviceStateError("bring_up() after disable()", device=self._device)
         master = self._master
@@ -197,6 +265,9 @@ class CspAxisDriver:
         # pysoem calls this in PRE-OP, inside config_map (PRE-OP -> SAFE-OP hook)
         for index, subindex, data in ecat.csp_mapping_writes():
             self._sdo_write(index, subindex, data)
+        if self._limits is not None:
+            for index, subindex, data in self._limits.writes(self._counts_per_m):
+                self._sdo_write(index, subindex, data)
         self._sdo_write(p402.OBJ_MODES_OF_OPERATION, 0, p402.pack_object(p402.OBJ_MODES_OF_OPERATION, p402.CSP))
 
     def _go_op(self, wait_cycle: Callable[[], None]) -> int:
@@ -229,7 +300,13 @@ class CspAxisDriver:
         while state is not p402.State.OPERATION_ENABLED:
             controlword = p402.next_command(state, p402.State.OPERATION_ENABLED, self._last_cw)
             if controlword == p402.CW_FAULT_RESET:
+                if not self._reset_faults:
+                    raise self._fault_error(state, statusword, "at bring-up: not reset (clear the cause, then "
+                                            "start with --reset-faults to reset it)")
                 resets += 1
+                err = self._fault_error(state, statusword, f"at bring-up: reset {resets}")
+                self.fault_resets.append(f"{err}")
+                self._fault_code = None  # the next fault (if any) reads 0x603F afresh
                 if resets > FAULT_RESET_ATTEMPTS:
                     raise self._fault_error(state, statusword, f"after {FAULT_RESET_ATTEMPTS} fault resets")
             wkc, statusword, counts = self._exchange(controlword, counts, wait_cycle)
@@ -246,6 +323,7 @@ class CspAxisDriver:
                     device=self._device,
                 )
         self._fault_code = None
+        self.fault = None  # a fault reset on request is history (kept in fault_resets), not a fault
         return counts
 
     # ----- per tick -----
@@ -275,7 +353,18 @@ class CspAxisDriver:
             raise ProtocolError(f"inputs {data.hex(' ')}: {err}", device=self._device) from err
         if state in p402.FAULT_STATES:
             raise self._fault_error(state, statusword)
-        return AxisSample(counts / self._counts_per_m, counts, statusword, state, wkc)
+        if state is p402.State.OPERATION_ENABLED and not statusword & _BAD_MASK:
+            return AxisSample(counts / self._counts_per_m, counts, statusword, state, wkc)
+        return AxisSample(counts / self._counts_per_m, counts, statusword, state, wkc,
+                          self._problem(state, statusword), state is p402.State.OPERATION_ENABLED)
+
+    def _problem(self, state: p402.State, statusword: int) -> str:
+        if state is not p402.State.OPERATION_ENABLED:
+            why = _LEFT_ENABLED_WHY.get(state, "unknown cause")
+            return (f"drive left OPERATION ENABLED without a fault: now {state.value} "
+                    f"(statusword 0x{statusword:04X}): {why}")
+        bits = "; ".join(text for bit, text in _BAD_BITS if statusword & bit)
+        return f"drive reports {bits} (statusword 0x{statusword:04X})"
 
     def write(self, x_cmd_m: float) -> None:
         """Send a position command (non-blocking).
@@ -300,14 +389,20 @@ class CspAxisDriver:
             )
         counts = round(x * self._counts_per_m)
         try:
-            self._slave.output = ecat.RXPDO_STRUCT.pack(p402.CW_ENABLE_OPERATION, counts)
+            self._slave.output = ecat.RXPDO_STRUCT.pack(self._run_cw, counts)
         except struct.error:
             raise ValueError(
                 f"{self._device}: position command {x!r} m = {counts} counts: outside the i32 range of 0x607A"
             ) from None
         self._master.send_processdata()
-        self._last_cw = p402.CW_ENABLE_OPERATION
+        self._last_cw = self._run_cw
         self._last_cmd_m = x
+
+    def quick_stop(self) -> None:
+        """From the next ``write`` on, send the quick-stop command (transition 11): the drive
+        decelerates on its own quick-stop ramp and, with option codes 1-4, disables itself.
+        ``disable`` then keeps the quick stop going instead of cutting the power stage."""
+        self._run_cw = p402.CW_QUICK_STOP
 
     # ----- stop -----
 
@@ -351,6 +446,7 @@ class CspAxisDriver:
         self._master.receive_processdata(RECEIVE_TIMEOUT_US)  # the frame in flight, if any
         statusword, counts = ecat.TXPDO_STRUCT.unpack(self._slave.input)
         target = p402.State.SWITCH_ON_DISABLED
+        quick_cycles = CIA402_STEP_TIMEOUT_CYCLES // 2
         for _ in range(CIA402_STEP_TIMEOUT_CYCLES):
             try:
                 state = p402.decode_statusword(statusword)
@@ -362,6 +458,11 @@ class CspAxisDriver:
                 self._fault_error(state, statusword)  # records it in self.fault
                 return
             controlword = p402.next_command(state, target, self._last_cw)
+            if self._run_cw == p402.CW_QUICK_STOP and state in _QUICK_STOPPING and quick_cycles > 0:
+                # let the drive finish its quick-stop ramp (it disables itself with option codes
+                # 1-4); only a drive that stays in QUICK STOP ACTIVE gets the disable-voltage
+                quick_cycles -= 1
+                controlword = p402.CW_QUICK_STOP
             wkc, statusword, counts = self._exchange(controlword, counts, wait_cycle)
             if wkc != self._expected_wkc:
                 raise self._wkc_error(wkc)

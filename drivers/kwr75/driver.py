@@ -106,6 +106,8 @@ class Kwr75Driver:
         self._tare_left = 0
         self._tare_n = 0
         self._tare_sum = [0.0] * 6
+        self._tare_sq = [0.0] * 6
+        self._tare_std: Wrench = (0.0,) * 6  # type: ignore[assignment]
         self.bytes_sent = 0
 
     @classmethod
@@ -125,7 +127,7 @@ class Kwr75Driver:
                 bad baud rate; the message gives the expected URL form.
             TransportError: if the port cannot be opened.
         """
-        path, baudrate = _parse_url(url)
+        path, baudrate = parse_url(url)
         import serial  # pyserial; imported here so protocol users and tests need not have it
 
         device = settings.get("device", "ft")
@@ -270,6 +272,7 @@ class Kwr75Driver:
         self._tare_left = n_frames
         self._tare_n = n_frames
         self._tare_sum = [0.0] * 6
+        self._tare_sq = [0.0] * 6
         self._tared = False
 
     @property
@@ -323,15 +326,24 @@ class Kwr75Driver:
 
     def _accumulate(self, frames: list[tuple[float, ...]]) -> None:
         take = frames[: self._tare_left]
-        acc = self._tare_sum
+        acc, sq = self._tare_sum, self._tare_sq
         for f in take:
             for k in range(6):
                 acc[k] += f[k]
+                sq[k] += f[k] * f[k]
         self._tare_left -= len(take)
         if self._tare_left == 0:
-            scale = protocol.KGF_TO_N / self._tare_n
-            self._offset = tuple(a * scale for a in acc)  # type: ignore[assignment]
+            g, n = protocol.KGF_TO_N, self._tare_n
+            self._offset = tuple(a * g / n for a in acc)  # type: ignore[assignment]
+            # population standard deviation of each component over the tare, N and N*m
+            self._tare_std = tuple(g * math.sqrt(max(0.0, q / n - (a / n) ** 2)) for a, q in zip(acc, sq))
             self._tared = True
+
+    @property
+    def tare_std(self) -> Wrench:
+        """Standard deviation of each component over the last completed tare (N, N*m): how settled
+        the signal was while it was zeroed. Zeros before any tare."""
+        return self._tare_std
 
     def _write(self, data: bytes) -> None:
         if self._closed:
@@ -344,8 +356,10 @@ class Kwr75Driver:
         self.bytes_sent += len(data)
 
 
-def _parse_url(url: str) -> tuple[str, int]:
-    """Split a serial URL into device path and baud rate.
+def parse_url(url: str) -> tuple[str, int]:
+    """Split a serial URL into device path and baud rate, without opening anything.
+
+    ``hil check`` calls it so a malformed URL is a config error before any port is opened.
 
     Raises:
         ValueError: naming what is wrong and the expected form.
