@@ -12,7 +12,12 @@ synchronously every few hundred ticks. Either way the same object does the work:
   ``hil/<rig>/stats`` / ``hil/<rig>/event``. Their log time is their own ``"t"`` (s of sample
   time) when they carry one, else the time of the newest sample drained so far;
 - when a ring has refused pushes since the last drain, a ``telemetry_dropped`` event says how
-  many, so a recording with holes says so itself.
+  many, so a recording with holes says so itself;
+- with a command ring and a reply ring (and telemetry on), a :class:`~hil.commands.CommandServer`
+  serves ``hil/<rig>/cmd/<verb>`` and ``hil/<rig>/info`` on the publisher's session; the
+  commands it refuses itself become ``command`` events like the loop's;
+- if the recorder fails (a full disk), a ``recording_stopped`` event goes out on zenoh only,
+  the failure is logged at ERROR level, and telemetry goes on.
 """
 from __future__ import annotations
 
@@ -21,12 +26,14 @@ import logging
 import math
 import os
 import signal
-from collections.abc import Sequence
-from dataclasses import dataclass
-from multiprocessing.synchronize import Event
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
 from types import FrameType
 from typing import Any
 
+from hil.commands import COMMAND_RING_CAPACITY, COMMAND_SLOT_SIZE, CommandServer
 from hil.recording import McapRecorder, number_texts
 from hil.ring import MSG_EVENT, MSG_STATS, MessageRing, SampleRing
 from hil.telemetry import TelemetryPublisher
@@ -97,6 +104,13 @@ class SidecarConfig:
         t0_epoch_ns: Unix time in ns of sample time t = 0.
         state_hz: rate of ``hil/<rig>/state`` snapshots per second of sample time.
         batch_period_s: wall time between drains in :func:`run_sidecar`.
+        command_ring: name of the command ring (``hil.commands``), or None for no commands.
+        reply_ring: name of the reply ring; given together with command_ring.
+        token: the rig's command token; required with the rings. Never published or recorded.
+        info: JSON-able description of the run for ``hil/<rig>/info`` (rig config text and
+            path, versions, devices); the sidecar adds the latest state and its pid.
+        tls: zenoh TLS settings (``hil.telemetry.TLS_KEYS``), empty for none.
+        reply_timeout_s: how long the loop has to answer a command.
     """
 
     rig: str
@@ -115,6 +129,12 @@ class SidecarConfig:
     t0_epoch_ns: int
     state_hz: float = 30.0
     batch_period_s: float = 0.02
+    command_ring: str | None = None
+    reply_ring: str | None = None
+    token: str | None = field(default=None, repr=False)
+    info: Mapping[str, Any] = field(default_factory=dict)
+    tls: Mapping[str, str | bool] = field(default_factory=dict)
+    reply_timeout_s: float = 2.0
 
     def __post_init__(self) -> None:
         for name in ("fields", "mode_names", "listen", "connect"):
@@ -134,6 +154,25 @@ class SidecarConfig:
             raise ValueError(f"SidecarConfig.state_hz = {self.state_hz!r}: expected > 0")
         if not (self.batch_period_s > 0 and math.isfinite(self.batch_period_s)):
             raise ValueError(f"SidecarConfig.batch_period_s = {self.batch_period_s!r}: "
+                             "expected > 0")
+        if (self.command_ring is None) != (self.reply_ring is None):
+            raise ValueError("SidecarConfig.command_ring and reply_ring go together: got "
+                             f"command_ring={self.command_ring!r}, reply_ring={self.reply_ring!r}")
+        if self.command_ring is not None and not (isinstance(self.token, str) and self.token):
+            raise ValueError("SidecarConfig.token is required with command_ring: expected the "
+                             "rig's command token (hil.token.load_or_create_token)")
+        for name in ("info", "tls"):
+            value = getattr(self, name)
+            if not isinstance(value, Mapping):
+                raise ValueError(f"SidecarConfig.{name} = {value!r}: expected a mapping")
+            # a plain dict pickles across the spawn; a check now beats a failure in the child
+            object.__setattr__(self, name, dict(value))
+        try:
+            json.dumps(self.info)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"SidecarConfig.info must be JSON-able: {err}") from None
+        if not (self.reply_timeout_s > 0 and math.isfinite(self.reply_timeout_s)):
+            raise ValueError(f"SidecarConfig.reply_timeout_s = {self.reply_timeout_s!r}: "
                              "expected > 0")
 
 
@@ -164,6 +203,12 @@ class Sidecar:
         self._t0_ns = cfg.t0_epoch_ns
         self._recorder: McapRecorder | None = None
         self._publisher: TelemetryPublisher | None = None
+        self._server: CommandServer | None = None
+        self._command_rings: list[MessageRing] = []
+        # filled from zenoh's and the command server's threads; deque appends are atomic
+        self._pending_events: deque[dict[str, Any]] = deque()
+        self._controller = cfg.controller
+        self._latest_state: dict[str, Any] | None = None
         self._samples = SampleRing.attach(cfg.sample_ring, len(cfg.fields), cfg.sample_capacity)
         try:
             self._messages = MessageRing.attach(cfg.message_ring, cfg.message_capacity,
@@ -175,10 +220,40 @@ class Sidecar:
                               "t0_epoch_ns": str(cfg.t0_epoch_ns)})
             if cfg.telemetry_enabled:
                 self._publisher = TelemetryPublisher(cfg.rig, listen=cfg.listen,
-                                                     connect=cfg.connect)
+                                                     connect=cfg.connect, tls=cfg.tls or None)
+                if cfg.command_ring is not None and cfg.reply_ring is not None:
+                    for name in (cfg.command_ring, cfg.reply_ring):
+                        self._command_rings.append(MessageRing.attach(
+                            name, COMMAND_RING_CAPACITY, COMMAND_SLOT_SIZE))
+                    assert cfg.token is not None  # checked by SidecarConfig
+                    self._server = CommandServer(
+                        self._publisher.session, cfg.rig, cfg.token, *self._command_rings,
+                        info=self.info, on_event=self.report_event,
+                        reply_timeout_s=cfg.reply_timeout_s)
         except BaseException:
             self._release()
             raise
+
+    def info(self) -> dict[str, Any]:
+        """The ``hil/<rig>/info`` object: the run's description, latest state, this pid.
+
+        Returns:
+            ``cfg.info`` plus ``rig``, ``controller``, ``state`` (the latest
+            ``hil/<rig>/state`` snapshot, None before the first sample) and ``sidecar_pid``.
+        """
+        return {**self.cfg.info, "rig": self.cfg.rig, "controller": self._controller,
+                "state": self._latest_state, "sidecar_pid": os.getpid()}
+
+    def report_event(self, event: Mapping[str, Any]) -> None:
+        """Queue an event of the sidecar's own for the next drain (thread-safe).
+
+        It is recorded and published like the loop's events; without a ``"t"`` it gets the
+        newest sample time.
+
+        Args:
+            event: a JSON-able event object with a ``"kind"``.
+        """
+        self._pending_events.append(dict(event))
 
     def _log_time_ns(self, t_s: float) -> int:
         return self._t0_ns + round(t_s * 1e9)
@@ -206,8 +281,7 @@ class Sidecar:
             # Formatting the floats is most of either encoding's cost: do it once for both.
             texts = ([number_texts(r) for r in rows]
                      if self._recorder is not None and self._publisher is not None else None)
-            if self._recorder is not None:
-                self._recorder.write_samples(rows, self._t0_ns, texts)
+            self._record("write_samples", rows, self._t0_ns, texts)
             if self._publisher is not None:
                 for k in range(0, len(rows), MAX_ROWS_PER_BATCH):
                     end = k + MAX_ROWS_PER_BATCH
@@ -216,9 +290,16 @@ class Sidecar:
                 for row in self._state_throttle.due(rows):
                     self._publisher.publish_state(self.state_of(row))
             self._last_t = rows[-1][0]
+            self._latest_state = self.state_of(rows[-1])
         for kind, payload in messages:
             self._handle_message(kind, payload)
+        while self._pending_events:
+            event = self._pending_events.popleft()
+            t = event.setdefault("t", self._last_t)
+            t_s = t if isinstance(t, (int, float)) and math.isfinite(t) else self._last_t
+            self._emit(MSG_EVENT, event, self._log_time_ns(t_s))
         self._report_drops()
+        self._check_recorder()
         self.samples_drained += len(rows)
         self.messages_drained += len(messages)
         return len(rows) + len(messages)
@@ -237,7 +318,7 @@ class Sidecar:
         names = self.cfg.mode_names
         i = int(mode) if math.isfinite(mode) else -1
         return {"t": t, "f": f, "fd": fd, "x": x, "x_cmd": x_cmd,
-                "controller": self.cfg.controller,
+                "controller": self._controller,
                 "mode": names[i] if 0 <= i < len(names) else f"mode{i}",
                 "contact": bool(contact)}
 
@@ -261,15 +342,53 @@ class Sidecar:
 
     def _emit(self, kind: int, d: dict[str, Any], log_time_ns: int) -> None:
         if kind == MSG_STATS:
-            if self._recorder is not None:
-                self._recorder.write_stats(d, log_time_ns)
+            self._record("write_stats", d, log_time_ns)
             if self._publisher is not None:
                 self._publisher.publish_stats(d)
         else:
-            if self._recorder is not None:
-                self._recorder.write_event(d, log_time_ns)
+            self._follow_controller(d)
+            self._record("write_event", d, log_time_ns)
             if self._publisher is not None:
                 self._publisher.publish_event(d)
+
+    def _follow_controller(self, d: Mapping[str, Any]) -> None:
+        """After the loop reports a switch it made, state and info name the new controller."""
+        if (d.get("kind") == "command" and d.get("verb") == "switch_controller"
+                and d.get("accepted") is True and d.get("by") == "loop"):
+            args = d.get("args")
+            if isinstance(args, list) and args and isinstance(args[0], str):
+                self._controller = args[0]
+
+    def _record(self, method: str, *args: Any) -> None:
+        if self._recorder is None:
+            return
+        try:
+            getattr(self._recorder, method)(*args)
+        except OSError as err:
+            # a recorder that raises (rather than setting .failure) is stopped the same way
+            self._stop_recording(f"{type(err).__name__}: {err}")
+
+    def _check_recorder(self) -> None:
+        failure = getattr(self._recorder, "failure", None)
+        if self._recorder is not None and failure is not None:
+            self._stop_recording(str(failure))
+
+    def _stop_recording(self, failure: str) -> None:
+        """The recording cannot go on: say so on zenoh and in the journal, keep telemetry."""
+        recorder, self._recorder = self._recorder, None
+        if recorder is None:
+            return
+        # with no logging configured (the sidecar configures none) logging's last-resort
+        # handler writes this to stderr, which is the journal under systemd
+        log.error("hil: sidecar: %s; telemetry goes on", failure)
+        if self._publisher is not None:
+            self._publisher.publish_event({"t": self._last_t, "kind": "recording_stopped",
+                                           "reason": failure})
+        try:
+            recorder.finish()
+        except Exception as err:  # noqa: BLE001 - what was written stays readable up to its last chunk
+            log.error("hil: sidecar: finishing %s after its failure: %s", self.cfg.record_path,
+                      err)
 
     def _report_drops(self) -> None:
         for i, (ring, what) in enumerate(((self._samples, "samples"),
@@ -282,17 +401,24 @@ class Sidecar:
                 self._emit(MSG_EVENT, event, self._log_time_ns(self._last_t))
 
     def close(self) -> None:
-        """Drain what is left, finish the MCAP file, close zenoh and the rings (idempotent)."""
+        """Stop serving commands, drain what is left, finish the MCAP file, close zenoh and the
+        rings (idempotent)."""
         if self._closed:
             return
         try:
-            self.drain()
+            if self._server is not None:
+                self._server.close()  # its last refusals are drained below
         finally:
-            self._closed = True
-            self._release()
+            try:
+                self.drain()
+            finally:
+                self._closed = True
+                self._release()
 
     def _release(self) -> None:
         try:
+            if self._server is not None:
+                self._server.close()
             if self._recorder is not None:
                 self._recorder.finish()
         finally:
@@ -301,8 +427,9 @@ class Sidecar:
                     self._publisher.close()
             finally:
                 self._samples.close()
-                if hasattr(self, "_messages"):
-                    self._messages.close()
+                for ring in (getattr(self, "_messages", None), *self._command_rings):
+                    if ring is not None:
+                        ring.close()
 
     def __enter__(self) -> Sidecar:
         return self
@@ -311,20 +438,31 @@ class Sidecar:
         self.close()
 
 
-def run_sidecar(cfg: SidecarConfig, stop: Event, ready: Event | None = None) -> None:
+def run_sidecar(cfg: SidecarConfig, stop: Connection, ready: Connection | None = None) -> None:
     """Main of the sidecar process: drain every ``batch_period_s`` until told to stop.
 
-    SIGINT is ignored: a Ctrl-C in the terminal reaches the whole process group, and the
-    parent coordinates the stop so the recording is finished rather than cut. SIGTERM, or the
-    parent dying (``os.getppid()`` changes), also ends the loop, and the file is still finished.
+    The parent holds the write end of ``stop`` (a ``multiprocessing.Pipe(duplex=False)``) and
+    sends any small message to end the run: unlike an ``Event``, whose lock a SIGKILLed or
+    SIGSTOPped sidecar can take with it (so the parent's ``set()`` hangs), a send of a few
+    bytes into a pipe never blocks, and the parent's death is an EOF here.
+
+    SIGINT, SIGHUP, SIGQUIT, SIGTSTP, SIGTTIN and SIGTTOU are ignored: a Ctrl-C, a closed
+    terminal, a Ctrl-\\ or a Ctrl-Z reaches
+    the whole process group, and the parent coordinates the stop, so the recording is finished
+    rather than cut or frozen while the loop runs. SIGTERM ends the loop and the file is still
+    finished. If the parent ends without a stop message (EOF on ``stop``, or ``os.getppid()``
+    changes), a ``recording_ended`` event with ``"clean": false`` is recorded and published
+    before the file is finished.
 
     Args:
         cfg: the run's sidecar configuration.
-        stop: set by the parent when the run is over.
-        ready: if given, set once the rings are attached, the file is open and zenoh is up
-            (and SIGINT is already ignored).
+        stop: read end of the stop pipe.
+        ready: if given, the write end of a pipe: ``"ready"`` is sent once the rings are
+            attached, the file is open and zenoh is up (SIGINT etc. already ignored), then it
+            is closed.
     """
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for signum in (signal.SIGINT, signal.SIGHUP, signal.SIGQUIT, signal.SIGTSTP, signal.SIGTTIN, signal.SIGTTOU):
+        signal.signal(signum, signal.SIG_IGN)
     terminated: list[int] = []
 
     def _on_term(signum: int, _frame: FrameType | None) -> None:
@@ -335,15 +473,27 @@ def run_sidecar(cfg: SidecarConfig, stop: Event, ready: Event | None = None) -> 
     sidecar = Sidecar(cfg)
     try:
         if ready is not None:
-            ready.set()
-        while not stop.wait(cfg.batch_period_s):
+            ready.send("ready")
+            ready.close()
+        while True:
+            orphaned = False
+            if stop.poll(cfg.batch_period_s):
+                try:
+                    stop.recv()
+                    break   # told to stop: the loop has sent its last events
+                except (EOFError, OSError):
+                    orphaned = True
             sidecar.drain()
             if terminated:
                 log.warning("sidecar: SIGTERM, finishing the recording")
                 break
-            if os.getppid() != parent:
+            if orphaned or os.getppid() != parent:
                 log.warning("sidecar: parent process %d is gone, finishing the recording",
                             parent)
+                sidecar.report_event({
+                    "kind": "recording_ended", "clean": False,
+                    "why": f"the control process (pid {parent}) ended without a stop: the "
+                           "recording ends here without a safe stop"})
                 break
     finally:
         sidecar.close()

@@ -251,13 +251,16 @@ def test_sidecar_process_end_to_end(rings: Rings, tmp_path: Path, ending: str) -
     path = str(tmp_path / "sidecar.mcap")
     cfg = rings.config(record_path=path)
     ctx = mp.get_context("spawn")
-    stop, ready = ctx.Event(), ctx.Event()
-    child = ctx.Process(target=run_sidecar, args=(cfg, stop, ready))
+    stop_r, stop = ctx.Pipe(duplex=False)
+    ready, ready_w = ctx.Pipe(duplex=False)
+    child = ctx.Process(target=run_sidecar, args=(cfg, stop_r, ready_w))
     child.start()
+    stop_r.close()
+    ready_w.close()
     rng = np.random.default_rng(9)
     rows = [_sample(i, rng) for i in range(3000)]
     try:
-        assert ready.wait(WAIT_S), "sidecar process did not come up"
+        assert ready.poll(WAIT_S) and ready.recv() == "ready", "sidecar process did not come up"
         # A terminal Ctrl-C reaches the sidecar too; it must keep going and finish the file.
         os.kill(child.pid, signal.SIGINT)
         for k, row in enumerate(rows):
@@ -266,12 +269,14 @@ def test_sidecar_process_end_to_end(rings: Rings, tmp_path: Path, ending: str) -
                 rings.messages.push(MSG_STATS, json.dumps({"t": row[0], "ticks": k}).encode())
         rings.messages.push(MSG_EVENT, json.dumps({"kind": "stop"}).encode())
         if ending == "stop":
-            stop.set()
+            stop.send("stop")
         else:
             child.terminate()
         child.join(WAIT_S)
         assert child.exitcode == 0
     finally:
+        stop.close()
+        ready.close()
         if child.is_alive():
             child.kill()
             child.join()
@@ -304,9 +309,10 @@ if __name__ == "__main__":
                         message_ring=messages.name, message_capacity=8,
                         message_slot_size=128, t0_epoch_ns=0)
     ctx = mp.get_context("spawn")
-    stop, ready = ctx.Event(), ctx.Event()
-    ctx.Process(target=run_sidecar, args=(cfg, stop, ready)).start()
-    assert ready.wait(15)
+    stop_r, stop_w = ctx.Pipe(duplex=False)
+    ready_r, ready_w = ctx.Pipe(duplex=False)
+    ctx.Process(target=run_sidecar, args=(cfg, stop_r, ready_w)).start()
+    assert ready_r.poll(15) and ready_r.recv() == "ready"
     for i in range(200):
         samples.push((i / 100, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0))
     os._exit(0)   # die without setting stop, as a crashed control process would
