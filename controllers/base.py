@@ -13,6 +13,7 @@ that order; the runtime records them with every sample.
 from __future__ import annotations
 
 import math
+import numbers
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import ClassVar
@@ -93,11 +94,14 @@ def check_range(
     hi_open: bool = False,
     why: str = "",
 ) -> float:
-    """Return ``value`` as float or raise ``ValueError`` naming the parameter, value and range."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"parameter {name} = {value!r}: expected a number") from None
+    """Return ``value`` as float or raise ``ValueError`` naming the parameter, value and range.
+
+    Only real numbers pass: ``True`` (an int subclass) and numeric strings such as ``"200"`` are
+    refused, since a rig file's ``b = true`` or ``b = "200"`` is a typo, not a damping.
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ValueError(f"parameter {name} = {value!r}: expected a number, not {type(value).__name__}")
+    v = float(value)
     ok = math.isfinite(v) or (math.isinf(hi) and v == math.inf and not hi_open)
     ok = ok and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
     if not ok:

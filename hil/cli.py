@@ -3,16 +3,25 @@
 ::
 
     hil run RIG.toml [--lockstep] [--duration S] [--record PATH | --no-record] [--seed N]
-                     [--listen EP]... [--connect EP]... [--no-telemetry]
+                     [--listen EP]... [--connect EP]... [--no-telemetry] [--reset-faults]
+                     [--fault DEVICE:FAULT[=ARG]@SECONDS]...
     hil check RIG.toml
+    hil faults RIG.toml
+    hil cmd RIG VERB [ARGS]... [--connect EP]... [--token T]
     hil watch RIG [--connect EP]... [--duration S]
+    hil recover FILE [--out PATH]
     hil perf loop [--rates 500,1000] [--seconds S] [--json FILE] [--rig RIG.toml]
     hil perf controllers [--json FILE]
+
+``hil run`` never ends in a traceback: a config error is exit 2 with the key named, and anything
+unforeseen is exit 1 with one line naming the exception (the safe stop has run by then: every
+device error inside the loop is already a fault with a retract).
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import sys
 from typing import Sequence
 
@@ -27,7 +36,7 @@ def _positive(text: str) -> float:
         v = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r}: expected a number of seconds") from None
-    if not v > 0:
+    if not (v > 0 and math.isfinite(v)):
         raise argparse.ArgumentTypeError(f"{text!r}: expected a positive number of seconds")
     return v
 
@@ -50,6 +59,15 @@ def _endpoint(text: str) -> str:
     return text
 
 
+def _fault(text: str) -> object:
+    from sim_devices.faults import parse_fault
+
+    try:
+        return parse_fault(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hil", description="Force-tracking HIL runtime")
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -66,6 +84,21 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--connect", type=_endpoint, action="append", default=None, metavar="EP",
                    help="zenoh connect endpoint (replaces the config's)")
     r.add_argument("--no-telemetry", action="store_true", help="no zenoh session")
+    r.add_argument("--reset-faults", action="store_true",
+                   help="reset a drive found in FAULT at bring-up (each reset is recorded); without it such a drive is refused")
+    r.add_argument("--fault", type=_fault, action="append", default=[], metavar="DEVICE:FAULT[=ARG]@S",
+                   help="simulated rigs: fire a twin's fault at S seconds of world time (repeatable; `hil faults` lists them)")
+
+    fl = sub.add_parser("faults", help="list the faults a simulated rig's twins can fire, one DEVICE:FAULT a line")
+    fl.add_argument("rig")
+
+    from hil.cmd_client import add_cmd_parser
+
+    add_cmd_parser(sub)
+
+    rc = sub.add_parser("recover", help="turn a recording cut off by a kill or power loss into a finished file")
+    rc.add_argument("file")
+    rc.add_argument("--out", default=None, metavar="PATH", help="output (default FILE's stem + .recovered.mcap)")
 
     c = sub.add_parser("check", help="validate a rig config and exit")
     c.add_argument("rig")
@@ -102,12 +135,40 @@ def main(argv: Sequence[str] | None = None) -> int:
                     enabled=tel.enabled and not args.no_telemetry,
                 )
                 cfg = dataclasses.replace(cfg, telemetry=tel)
-            return run(cfg, lockstep=args.lockstep, duration_s=args.duration,
-                       record_path=None if args.no_record else args.record, seed=args.seed)
+            try:
+                return run(cfg, lockstep=args.lockstep, duration_s=args.duration,
+                           record_path=None if args.no_record else args.record, seed=args.seed,
+                           reset_faults=args.reset_faults, faults=tuple(args.fault))
+            except ConfigError:
+                raise
+            except Exception as err:  # noqa: BLE001 - never a traceback: say what broke, exit 1
+                print(f"hil: run failed: {type(err).__name__}: {err}", file=sys.stderr)
+                return 1
+        if args.cmd == "faults":
+            from hil.config import load_config
+            from sim_devices.faults import catalogue_lines
+
+            cfg = load_config(args.rig)
+            if not cfg.simulated:
+                print(f"hil: {args.rig}: a hardware rig has no simulated faults", file=sys.stderr)
+                return 2
+            print("\n".join(catalogue_lines()))
+            return 0
+        if args.cmd == "cmd":
+            from hil.cmd_client import run_cmd
+
+            return run_cmd(args)
+        if args.cmd == "recover":
+            from hil.recover import recover_cli
+
+            return recover_cli(args.file, args.out)
         if args.cmd == "check":
             from hil.config import load_config
 
+            from hil.config import check_record_dir
+
             cfg = load_config(args.rig)
+            check_record_dir(cfg)
             print(f"{args.rig}: ok (rig {cfg.name}, {cfg.rate_hz:g} Hz, controller {cfg.controller})")
             return 0
         if args.cmd == "watch":

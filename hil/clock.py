@@ -75,6 +75,8 @@ class Clock(Protocol):
     misses: int
     lateness: TickHistogram
     execution: TickHistogram
+    last_gap_s: float
+    last_lost: int
 
     def start(self) -> None: ...
     def wait(self) -> float: ...
@@ -100,11 +102,16 @@ class RealtimeClock:
         self._deadline_ns = 0
         self._tick_start_ns = 0
         self._current_ns = 0
+        #: wall time between the start of the previous tick (or of the clock) and this one, s
+        self.last_gap_s = period_s
+        #: deadlines this tick's wait skipped
+        self.last_lost = 0
 
     def start(self) -> None:
         self._t0_ns = time.perf_counter_ns()
         self._deadline_ns = self._t0_ns + self._period_ns
         self._current_ns = self._t0_ns
+        self._tick_start_ns = self._t0_ns
 
     def wait(self) -> float:
         pc = time.perf_counter_ns
@@ -117,6 +124,7 @@ class RealtimeClock:
             pass
         now = pc()
         late_ns = now - deadline
+        lost = 0
         if late_ns >= self._period_ns:
             lost = late_ns // self._period_ns
             self.misses += lost
@@ -124,6 +132,8 @@ class RealtimeClock:
             deadline += lost * self._period_ns
             late_ns = now - deadline
         self.lateness.add(late_ns * 1e-3)
+        self.last_gap_s = (now - self._tick_start_ns) * 1e-9
+        self.last_lost = lost
         self._tick_start_ns = now
         self._deadline_ns = deadline + self._period_ns
         self._current_ns = deadline
@@ -148,6 +158,9 @@ class VirtualClock:
         self.lateness = TickHistogram()
         self.execution = TickHistogram()
         self._start_ns = 0
+        # virtual time never stalls
+        self.last_gap_s = period_s
+        self.last_lost = 0
 
     def start(self) -> None:
         self.ticks = 0

@@ -41,6 +41,12 @@ class FtConfig:
     sign: float = 1.0  # +1 when the sensor's reading is positive in compression
     stale_after_s: float = 0.05
     tare_frames: int = 200
+    #: the largest |offset| along the force axis a tare may remove, N: more is a contact (or a
+    #: load on the tool) that zeroing would hide
+    tare_max_N: float = 5.0
+    #: the largest standard deviation along the force axis during the tare, N: more means the
+    #: signal was not settled (the tool moving, touching, vibrating)
+    tare_max_std_N: float = 0.5
 
     @property
     def simulated(self) -> bool:
@@ -54,6 +60,8 @@ class AxisConfig:
     url: str
     counts_per_m: float = 1.0e7
     max_step_m: float = 0.001
+    #: the drive's process-data watchdog, s (the EtherCAT SM watchdog: 100 ms by default)
+    watchdog_s: float = 0.1
 
     @property
     def simulated(self) -> bool:
@@ -69,6 +77,14 @@ class TaskConfig:
     contact_threshold_N: float = 1.0  # contact made above it, lost below half of it
 
 
+#: fault classes: limit (force, position, speed, stall, contact loss: the supervisor's own), and
+#: the part that failed
+FAULT_CLASSES = ("limit", "ft", "axis", "controller", "sidecar", "world")
+#: retract at a bounded speed and end the run (exit 3); quick stop and disable the drive and end
+#: the run; hold position, the fault latched until `hil cmd RIG reset_fault` resumes or `stop` ends
+FAULT_ACTIONS = ("retract", "quick_stop", "hold")
+
+
 @dataclass(frozen=True)
 class SafetyConfig:
     """Limits the supervisor enforces on every command (shared/DESIGN.md "One tick of the loop")."""
@@ -80,6 +96,14 @@ class SafetyConfig:
     retract_m: float = 0.005
     retract_speed_m_per_s: float = 0.01
     stop_timeout_s: float = 5.0
+    #: how far a measured position may lie outside [x_min_m, x_max_m] before it is a fault, m
+    position_tolerance_m: float = 0.001
+    #: the longest gap between two ticks before the loop calls itself stalled (a fault), s
+    max_stall_s: float = 0.05
+    #: losing contact in contact mode (not in a planned ramp-down) is a fault
+    contact_loss_is_fault: bool = True
+    #: per fault class (FAULT_CLASSES), what the supervisor does: FAULT_ACTIONS
+    actions: Mapping[str, str] = field(default_factory=lambda: dict.fromkeys(FAULT_CLASSES, "retract"))
 
 
 @dataclass(frozen=True)
@@ -89,6 +113,8 @@ class TelemetryConfig:
     enabled: bool = True
     listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
     connect: tuple[str, ...] = ()
+    #: zenoh TLS settings (``hil.telemetry.TLS_KEYS``: certificate paths, enable_mtls), empty for none
+    tls: Mapping[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -196,12 +222,64 @@ def endpoint_ok(ep: str) -> bool:
 
 
 def _check_url(path: str, key: str, url: str, schemes: tuple[str, ...], sim_name: str, example: str) -> None:
+    """The URL's form, checked by the driver's own parser (nothing is opened)."""
     parts = urlsplit(url)
     expected = f"'sim://{sim_name}' or {example}"
     if parts.scheme not in schemes:
         raise ConfigError(path, key, url, expected)
-    if parts.scheme == "sim" and parts.netloc != sim_name:
-        raise ConfigError(path, key, url, expected)
+    if parts.scheme == "sim":
+        if parts.netloc != sim_name or parts.path not in ("", "/") or parts.query or parts.fragment:
+            raise ConfigError(path, key, url, expected)
+        return
+    if parts.scheme == "serial":
+        from drivers.kwr75.driver import parse_url
+    else:
+        from drivers.ethercat.driver import parse_url  # type: ignore[assignment]
+    try:
+        parse_url(url)
+    except ValueError as err:
+        raise ConfigError(path, key, url, f"{expected} ({err})") from None
+
+
+def _tls(path: str, tel: _Table) -> dict[str, Any]:
+    if "tls" not in tel.data:
+        return {}
+    raw = tel.data.pop("tls")
+    from hil.telemetry import check_tls
+
+    try:
+        return check_tls(raw)
+    except (ValueError, TypeError) as err:
+        raise ConfigError(path, "telemetry.tls", raw, f"zenoh TLS settings ({err})") from None
+
+
+def _actions(t: _Table) -> dict[str, str]:
+    out = {k: t.string(k, "retract", FAULT_ACTIONS) for k in FAULT_CLASSES}
+    t.done()
+    return out
+
+
+def _check_rates(path: str, period_s: float, axis: AxisConfig, safety: SafetyConfig, ft: FtConfig) -> None:
+    """Combinations of rate and limits that cannot work, found before anything moves."""
+    # one late tick must not trip the drive: with the period at half its watchdog a single missed
+    # deadline already leaves the drive without process data for a whole watchdog time
+    if 2.0 * period_s > axis.watchdog_s:
+        raise ConfigError(path, "rig.rate_hz", 1.0 / period_s,
+                          f"a rate of at least {2.0 / axis.watchdog_s:g} Hz: the period must be at most half the "
+                          f"drive's watchdog devices.axis.watchdog_s = {axis.watchdog_s:g} s")
+    for key, speed in (("safety.max_speed_m_per_s", safety.max_speed_m_per_s),
+                       ("safety.retract_speed_m_per_s", safety.retract_speed_m_per_s)):
+        if speed * period_s > axis.max_step_m:
+            raise ConfigError(path, key, speed,
+                              f"at most {axis.max_step_m / period_s:g} m/s: at {1.0 / period_s:g} Hz one tick at this "
+                              f"speed moves {speed * period_s:g} m, more than devices.axis.max_step_m = {axis.max_step_m:g} m, "
+                              f"which the driver refuses")
+    if safety.max_stall_s <= period_s:
+        raise ConfigError(path, "safety.max_stall_s", safety.max_stall_s,
+                          f"more than one period ({period_s:g} s): every tick would count as a stall")
+    if ft.stale_after_s <= period_s:
+        raise ConfigError(path, "devices.ft.stale_after_s", ft.stale_after_s,
+                          f"more than one period ({period_s:g} s): a healthy sensor would read as dead between ticks")
 
 
 def _controller_params(path: str, name: str, params: dict[str, Any], dt_s: float) -> dict[str, Any]:
@@ -251,6 +329,8 @@ def parse_config(data: Mapping[str, Any], path: str = "<config>") -> RigConfig:
         sign=ftt.number("sign", 1.0, -1.0, 1.0),
         stale_after_s=ftt.number("stale_after_s", 0.05, 0.002, 5.0),
         tare_frames=ftt.integer("tare_frames", 200, 1, 100_000),
+        tare_max_N=ftt.number("tare_max_N", 5.0, 0.0, 1.0e4, lo_open=True),
+        tare_max_std_N=ftt.number("tare_max_std_N", 0.5, 0.0, 1.0e4, lo_open=True),
     )
     if ft.sign not in (-1.0, 1.0):
         raise ConfigError(path, "devices.ft.sign", ft.sign, "1 or -1")
@@ -262,6 +342,7 @@ def parse_config(data: Mapping[str, Any], path: str = "<config>") -> RigConfig:
         url=ax_url,
         counts_per_m=axt.number("counts_per_m", 1.0e7, 1.0, 1.0e12, lo_open=True),
         max_step_m=axt.number("max_step_m", 0.001, 0.0, 1.0, lo_open=True),
+        watchdog_s=axt.number("watchdog_s", 0.1, 0.001, 10.0),
     )
     axt.done()
     devices.done()
@@ -287,18 +368,24 @@ def parse_config(data: Mapping[str, Any], path: str = "<config>") -> RigConfig:
         retract_m=st.number("retract_m", 0.005, 0.0, 1.0),
         retract_speed_m_per_s=st.number("retract_speed_m_per_s", 0.01, 0.0, 1.0, lo_open=True),
         stop_timeout_s=st.number("stop_timeout_s", 5.0, 0.1, 600.0),
+        position_tolerance_m=st.number("position_tolerance_m", 0.001, 0.0, 1.0),
+        max_stall_s=st.number("max_stall_s", 0.05, 0.0, 10.0, lo_open=True),
+        contact_loss_is_fault=st.boolean("contact_loss_is_fault", True),
+        actions=_actions(st.table("actions")),
     )
     if safety.x_min_m >= safety.x_max_m:
         raise ConfigError(path, "safety.x_max_m", safety.x_max_m, f"a value above safety.x_min_m = {safety.x_min_m}")
     if task.fd_N >= safety.max_force_N:
         raise ConfigError(path, "task.fd_N", task.fd_N, f"a value below safety.max_force_N = {safety.max_force_N}")
     st.done()
+    _check_rates(path, 1.0 / rate_hz, axis, safety, ft)
 
     tel = top.table("telemetry")
     telemetry = TelemetryConfig(
         enabled=tel.boolean("enabled", True),
         listen=tel.strings("listen", ["tcp/127.0.0.1:7447"]),
         connect=tel.strings("connect", []),
+        tls=_tls(path, tel),
     )
     for k, eps in (("listen", telemetry.listen), ("connect", telemetry.connect)):
         for ep in eps:
@@ -356,3 +443,34 @@ def load_config(path: str | Path) -> RigConfig:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise ConfigError(str(p), "<file>", "...", f"valid TOML ({err})") from None
     return parse_config(data, str(p))
+
+
+def check_record_dir(cfg: RigConfig, record_path: str | None = None) -> None:
+    """Whether recordings can be written where this run would put them, creating nothing.
+
+    ``hil check`` and ``hil run`` call it before anything starts: the directory must exist and be
+    writable, or its nearest existing ancestor must be a writable directory (``hil run`` creates
+    the rest). An explicit ``record_path`` that exists is refused: recordings are never overwritten.
+
+    Raises:
+        ConfigError: naming ``recording.dir`` (or the path) and what is wrong.
+    """
+    import os
+
+    if record_path is not None and os.path.lexists(record_path):
+        raise ConfigError(cfg.path, "--record", record_path, "a path that does not exist yet (recordings are never overwritten)")
+    target = Path(record_path).parent if record_path is not None else Path(cfg.record_dir)
+    key, value = ("--record", record_path) if record_path is not None else ("recording.dir", cfg.record_dir)
+    probe = target if str(target) else Path(".")
+    while not probe.exists():
+        if probe.is_symlink():  # a dangling link: mkdir would fail on it
+            raise ConfigError(cfg.path, key, value, f"a directory that can be created ({probe} is a broken symbolic link)")
+        parent = probe.parent
+        if parent == probe:
+            break
+        probe = parent
+    if not probe.is_dir():
+        raise ConfigError(cfg.path, key, value, f"a directory that can be created ({probe} exists and is not a directory)")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        what = "writable" if probe == target else f"creatable ({probe} is not writable by this user)"
+        raise ConfigError(cfg.path, key, value, f"a directory that is {what}")

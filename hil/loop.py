@@ -34,13 +34,18 @@ from hil.safety import Supervisor
 MODE_NAMES = ("init", "approach", "contact", "retract", "stopped", "fault")
 INIT, APPROACH, CONTACT, RETRACT, STOPPED, FAULT = range(6)
 #: the fields every sample carries, before the controller's own signals
-BASE_FIELDS = ("t", "tick", "f", "fd", "x", "x_cmd", "mode", "contact", "f_true", "lateness_us")
+BASE_FIELDS = ("t", "tick", "f", "fd", "x", "x_cmd", "mode", "contact", "f_true", "lateness_us", "valid")
+#: bits of the sample field ``valid``: the device delivered a fresh reading for this tick
+VALID_FT, VALID_AXIS = 1, 2
 #: the retract has arrived when within this distance of its target, m
 RETRACT_TOLERANCE_M = 1e-6
 #: stats are published once per this much loop time, s
 STATS_PERIOD_S = 1.0
 #: a fault's reason is cut to this length so its event always fits a message slot
 MAX_REASON_CHARS = 500
+NAN = math.nan
+#: the fault class (``safety.actions`` key) of each device name a fault names
+_FAULT_CLASS = {"ft": "ft", "axis": "axis", "controller": "controller", "sidecar": "sidecar", "world": "world"}
 
 
 class AxisLike(Protocol):
@@ -53,6 +58,10 @@ class FtLike(Protocol):
     def begin_tare(self, n_frames: int) -> None: ...
     @property
     def is_tared(self) -> bool: ...
+    @property
+    def zero_offset(self) -> tuple[float, ...]: ...
+    @property
+    def tare_std(self) -> tuple[float, ...]: ...
 
 
 @dataclass
@@ -83,6 +92,10 @@ class ControlLoop:
         f_true: Callable[[], float] | None = None,
         duration_s: float | None = None,
         health: Callable[[], str | None] | None = None,
+        context: Callable[[], str] | None = None,
+        commands: MessageRing | None = None,
+        replies: MessageRing | None = None,
+        on_mode: Callable[[str, str], None] | None = None,
     ) -> None:
         self.cfg = cfg
         self.ctrl = controller
@@ -95,34 +108,44 @@ class ControlLoop:
         self.f_true = f_true
         self.duration_s = duration_s
         self.health = health  # checked once per stats period; a reason string ends the run safely
+        self.context = context  # what else was going on, appended to a device fault's reason
+        self.on_mode = on_mode  # told of each mode change (rare): the daemon's status for systemd
         self.supervisor = Supervisor(cfg.safety, cfg.period_s)
         self.fields = self.fields_for(controller)
         self.mode = INIT
         self.fault: str | None = None
         self.stop_requested = False
         self._n_signals = len(controller.signal_names)
+        self._signal_names = tuple(controller.signal_names)
         self._f = 0.0
         self._contact = False
-        self._x_home = math.nan
-        self._x_contact = math.nan
-        self._x_cmd = math.nan
+        self._x_home = NAN
+        self._x_contact = NAN
+        self._x_cmd = NAN
         self._fd = 0.0
-        self._fd_from = 0.0
+        # the force profile: fd ramps from _fd_from at _fd_t0 to _fd_to over _fd_ramp_s
+        self._fd_from, self._fd_to = 0.0, cfg.task.fd_N
+        self._fd_t0, self._fd_ramp_s = 0.0, cfg.task.ramp_s
         self._mode_t0 = 0.0
-        self._retract_target = math.nan
+        self._retract_target = NAN
         self._axis_ok = True
+        self._ft_ok = True
         self._next_stats_s = STATS_PERIOD_S
         self._stop_t = math.inf
-        self._approach_t0 = 0.0
         self._retracted = False
         self._fault_t = math.inf
         self._controller_ok = True
         self._world_ok = True
+        self._first = True
+        self._hold = False  # the axis holds its last command (a refused start, a held fault, a quick stop)
+        self._latched = False  # a held fault: the run waits for reset_fault or stop
+        self._actions = cfg.safety.actions
         # read every tick: taken out of the config once
         self._ft_sign = cfg.ft.sign
         self._ft_component = cfg.ft.component
         self._stop_timeout_s = cfg.safety.stop_timeout_s
         self.messages_dropped = 0
+        self.commands = None if commands is None else LoopCommands(self, commands, replies)
 
     @staticmethod
     def fields_for(controller: Controller) -> tuple[str, ...]:
@@ -147,40 +170,54 @@ class ControlLoop:
     def tick(self) -> None:
         lateness_s = self.clock.wait()
         t = self.clock.now_s()
-        x = self._x_cmd
-        # any exception of a device ends in a safe stop, never in a dead loop with the axis enabled
+        sup = self.supervisor
+        valid = 0
+        # -- read: any exception of a device ends in a safe stop, never in a dead loop ------------
+        x = NAN  # a lost axis reads as NaN, never as its last command
         if self._axis_ok:
             try:
-                x = self.axis.read().position_m  # type: ignore[attr-defined]
+                a = self.axis.read()
+                x = a.position_m  # type: ignore[attr-defined]
+                valid |= VALID_AXIS
+                if a.problem is not None:  # type: ignore[attr-defined]
+                    # a drive that left OPERATION ENABLED takes no more commands: sending it more
+                    # could re-enable it (transition 16), so it is given up like a lost one
+                    self._axis_ok = a.obeys  # type: ignore[attr-defined]
+                    self._enter_fault(t, a.problem, "axis", "DriveStateError")  # type: ignore[attr-defined]
             except Exception as err:  # noqa: BLE001
                 self._axis_ok = False
                 self._enter_fault(t, err, "axis")
-        try:
-            s = self.ft.poll(t)
-            if s is not None:
-                self._f = self._ft_sign * s.wrench[self._ft_component]  # type: ignore[attr-defined]
-        except Exception as err:  # noqa: BLE001
-            self._enter_fault(t, err, "ft")
-        if self._x_cmd != self._x_cmd:  # first tick: hold where the axis is
-            self._x_cmd = self._x_home = x
+        if self._ft_ok:
+            try:
+                s = self.ft.poll(t)
+                if s is not None:
+                    self._f = self._ft_sign * s.wrench[self._ft_component]  # type: ignore[attr-defined]
+                    valid |= VALID_FT
+            except Exception as err:  # noqa: BLE001
+                self._ft_ok = False
+                self._f = NAN  # a dead sensor reads as NaN, never as its last value
+                self._enter_fault(t, err, "ft")
+        if self._first:
+            self._first = False
+            self._start_checks(t, x)
         f = self._f
         if self.duration_s is not None and t >= self.duration_s:
             self.stop_requested = True
+        if self.commands is not None and self.commands.pending():
+            self.commands.handle(t, f, x)
         if self.stop_requested and self.mode in (INIT, APPROACH, CONTACT):
             self._start_retract(t, "stop requested")
-        if self.mode != INIT:  # before zeroing, the static offset would read as contact
+        elif self.stop_requested and self._latched:
+            self._release_hold(t, "stop requested")
+        if self.mode != INIT and valid & VALID_FT:  # before zeroing, the static offset would read as contact
             self._update_contact(t, f, x)
 
+        # -- step -------------------------------------------------------------------------------
         x_cmd = self._x_cmd
         mode = self.mode
         if mode == INIT:
             if self.ft.is_tared:
-                self._set_mode(t, APPROACH, "sensor zeroed")
-                try:
-                    self.ctrl.reset(Observation(t, f, x, 0.0, x))
-                except Exception as err:  # noqa: BLE001 - a controller bug is a fault like any other
-                    self._controller_ok = False
-                    self._enter_fault(t, err, "controller")
+                self._finish_tare(t, f, x)
         elif mode in (APPROACH, CONTACT) or (mode == RETRACT and self._fd > 0.0):
             self._fd = self._fd_profile(t)
             try:
@@ -190,15 +227,28 @@ class ControlLoop:
                 self._controller_ok = False
                 self._enter_fault(t, err, "controller")
                 x_cmd = self._retract_step(t, x)
-        elif mode in (RETRACT, FAULT):
+        elif mode == RETRACT or (mode == FAULT and not self._hold):
             x_cmd = self._retract_step(t, x)
 
-        if mode in (APPROACH, CONTACT, RETRACT):
-            reason = self.supervisor.force_fault(f)
+        # -- supervise: what is measured, in every mode --------------------------------------------
+        if self._latched:
+            # a held fault must not hold into a new danger: any further limit releases it to the retract
+            reason = (sup.force_fault(f) if self._ft_ok else None) or (sup.position_fault(x) if valid & VALID_AXIS else None)
+            if reason is not None:
+                self._release_hold(t, reason)
+                x_cmd = self._retract_step(t, x)
+        elif self.mode != FAULT:
+            reason = sup.force_fault(f) if self._ft_ok else None
+            if reason is None and valid & VALID_AXIS:
+                reason = sup.position_fault(x)
+            if reason is None:
+                reason = sup.stall_fault(self.clock.last_gap_s, self.clock.last_lost)
             if reason is not None:
                 self._enter_fault(t, reason)
                 x_cmd = self._retract_step(t, x)
-        x_cmd = self.supervisor.limit(x_cmd, self._x_cmd)
+        # a start refused before any motion holds where it is: not even the workspace clamp moves it
+        x_cmd = self._x_cmd if self._hold else sup.limit(x_cmd, self._x_cmd)
+        # -- write --------------------------------------------------------------------------------
         if self._axis_ok:
             try:
                 self.axis.write(x_cmd)
@@ -211,8 +261,9 @@ class ControlLoop:
             self._event(t, "fault", reason=self.fault, device="safety", error="timeout")
             self._set_mode(t, STOPPED, "stop timeout")
 
+        # -- publish ------------------------------------------------------------------------------
         row = [t, float(self.clock.ticks), f, self._fd, x, self._x_cmd, float(self.mode), float(self._contact),
-               self._f_true_or_nan(t), lateness_s * 1e6]
+               self._f_true_or_nan(t), lateness_s * 1e6, float(valid)]
         if self._n_signals:
             row.extend(self._signals_or_nan(t))
         self.samples.push(row)
@@ -229,15 +280,46 @@ class ControlLoop:
                 self._enter_fault(t, err, "world")
                 self._world_ok = False
 
+    def _start_checks(self, t: float, x: float) -> None:
+        """First tick: hold where the axis is, and refuse an axis outside its workspace."""
+        if x == x:
+            self._x_cmd = self._x_home = x
+            reason = self.supervisor.start_position_fault(x)
+            if reason is not None:
+                self._enter_fault(t, reason, "safety", "limit", retract=False)
+
+    def _finish_tare(self, t: float, f: float, x: float) -> None:
+        """The sensor is zeroed: refuse a tare that would hide a contact or a moving signal."""
+        cfg = self.cfg.ft
+        offset = self._ft_sign * self.ft.zero_offset[self._ft_component]
+        std = self.ft.tare_std[self._ft_component]
+        if abs(offset) > cfg.tare_max_N:
+            self._enter_fault(t, f"tare refused: the sensor read {offset:.3f} N along the force axis while being zeroed, "
+                                 f"more than devices.ft.tare_max_N = {cfg.tare_max_N:g} N (the tool touches something or "
+                                 f"carries a load: zeroing would hide that force)", "ft", "limit", retract=False)
+            return
+        if std > cfg.tare_max_std_N:
+            self._enter_fault(t, f"tare refused: the force along the axis varied by {std:.3f} N (standard deviation) while "
+                                 f"being zeroed, more than devices.ft.tare_max_std_N = {cfg.tare_max_std_N:g} N (the signal "
+                                 f"was not settled)", "ft", "limit", retract=False)
+            return
+        self._set_mode(t, APPROACH, "sensor zeroed")
+        self._fd_from, self._fd_t0 = 0.0, t
+        try:
+            self.ctrl.reset(Observation(t, f, x, 0.0, x))
+        except Exception as err:  # noqa: BLE001 - a controller bug is a fault like any other
+            self._controller_ok = False
+            self._enter_fault(t, err, "controller")
+
     def _f_true_or_nan(self, t: float) -> float:
         if self.f_true is None or not self._world_ok:
-            return math.nan
+            return NAN
         try:
             return self.f_true()
         except Exception as err:  # noqa: BLE001
             self._world_ok = False
             self._enter_fault(t, err, "world")
-            return math.nan
+            return NAN
 
     def _signals_or_nan(self, t: float) -> tuple[float, ...] | list[float]:
         if self._controller_ok:
@@ -246,17 +328,17 @@ class ControlLoop:
             except Exception as err:  # noqa: BLE001
                 self._controller_ok = False
                 self._enter_fault(t, err, "controller")
-        return [math.nan] * self._n_signals
+        return [NAN] * self._n_signals
 
     # -- pieces of the tick --------------------------------------------------------------------
     def _fd_profile(self, t: float) -> float:
-        ramp = self.cfg.task.ramp_s
-        a = 1.0 if ramp <= 0.0 else min(1.0, (t - self._mode_t0) / ramp)
-        if self.mode == RETRACT:
-            return self._fd_from * (1.0 - a)
-        if self.mode == APPROACH or self.mode == CONTACT:
-            return self.cfg.task.fd_N * min(1.0, (t - self._approach_t0) / ramp) if ramp > 0 else self.cfg.task.fd_N
-        return 0.0
+        ramp = self._fd_ramp_s
+        a = 1.0 if ramp <= 0.0 else min(1.0, (t - self._fd_t0) / ramp)
+        return self._fd_from + (self._fd_to - self._fd_from) * a
+
+    def set_force_profile(self, t: float, fd_N: float, ramp_s: float) -> None:
+        """From now on, ramp fd from its present value to ``fd_N`` over ``ramp_s``."""
+        self._fd_from, self._fd_to, self._fd_t0, self._fd_ramp_s = self._fd, fd_N, t, ramp_s
 
     def _update_contact(self, t: float, f: float, x: float) -> None:
         thr = self.cfg.task.contact_threshold_N
@@ -270,12 +352,17 @@ class ControlLoop:
         elif self._contact and f < 0.5 * thr:
             self._contact = False
             self._event(t, "contact_lost", f=f, x=x)
+            # in contact mode the task expects contact: losing it is a fault, not a planned pen-up
+            # or pull-off (those happen in the safe stop's ramp-down, or in a task that plans them)
+            if self.mode == CONTACT and self.cfg.safety.contact_loss_is_fault:
+                self._enter_fault(t, f"contact lost while tracking fd = {self._fd:.3f} N (f = {f:.3f} N, below half of "
+                                     f"task.contact_threshold_N = {thr:g} N)", "safety", "contact_lost")
 
     def _start_retract(self, t: float, why: str) -> None:
         if self.mode == INIT:
             self._set_mode(t, STOPPED, why)
             return
-        self._fd_from = self._fd
+        self.set_force_profile(t, 0.0, self.cfg.task.ramp_s)
         self._stop_t = t
         self._set_mode(t, RETRACT, why)
 
@@ -291,6 +378,9 @@ class ControlLoop:
         target = self._retract_target_m()
         step = self.cfg.safety.retract_speed_m_per_s * self.cfg.period_s
         cur = self._x_cmd
+        if cur != cur or target != target:  # the axis never reported a position: nothing to retract
+            self._retracted = True
+            return cur
         nxt = max(target, cur - step) if cur > target else min(target, cur + step)
         if abs(nxt - target) <= RETRACT_TOLERANCE_M and abs(x - target) <= 10 * step + RETRACT_TOLERANCE_M:
             if self.mode == RETRACT:
@@ -300,36 +390,96 @@ class ControlLoop:
         return nxt
 
     def _fault_done(self) -> bool:
-        # a retract that cannot finish (the axis no longer follows) ends after the stop timeout
-        return not self._axis_ok or self._retracted or self.clock.now_s() >= self._fault_t + self._stop_timeout_s
+        # a retract that cannot finish (the axis no longer follows) ends after the stop timeout;
+        # a held fault ends only when reset_fault resumes or a stop releases it
+        if not self._axis_ok:
+            return True
+        if self._latched:
+            return False
+        return self._retracted or self.clock.now_s() >= self._fault_t + self._stop_timeout_s
 
-    def _enter_fault(self, t: float, err: Exception | str, device: str = "") -> None:
-        """Record the first fault; the axis retracts without force feedback if it still obeys."""
+    def _release_hold(self, t: float, why: str) -> None:
+        """A held fault ends in the retract after all (a stop, or a new limit while holding)."""
+        self._latched = self._hold = False
+        self._fault_t = t  # the retract gets its own stop timeout
+        self._event(t, "hold_released", why=why)
+
+    def resume(self, t: float, f: float) -> tuple[bool, str]:
+        """``reset_fault`` of a held fault: control resumes from the present command (bumpless)."""
+        if not self._latched:
+            return False, "no held fault to reset (only faults whose safety.actions entry is \"hold\" latch)"
+        if not (self._ft_ok and self._axis_ok):
+            return False, f"cannot resume: the {'sensor' if not self._ft_ok else 'axis'} is lost; stop the run"
+        reason = self.supervisor.force_fault(f)
+        if reason is not None:
+            return False, f"cannot resume: {reason}"
+        try:
+            self.ctrl.reset(Observation(t, f, self._x_cmd, self._fd, self._x_home))
+        except Exception as err:  # noqa: BLE001 - a controller that cannot restart keeps the hold
+            return False, f"cannot resume: the controller could not restart: {type(err).__name__}: {err}"
+        was = self.fault
+        self._latched = self._hold = self._retracted = False
+        self.fault = None
+        self._controller_ok = True
+        self._fault_t = math.inf
+        self.set_force_profile(t, self._fd_to, self.cfg.task.ramp_s)
+        self._set_mode(t, CONTACT if self._contact else APPROACH, "fault reset")
+        return True, f"resumed after: {was}"
+
+    def _enter_fault(self, t: float, err: Exception | str, device: str = "", error: str | None = None,
+                     *, retract: bool = True) -> None:
+        """Record the first fault; the axis retracts without force feedback if it still obeys.
+
+        ``retract=False``: the axis holds where it is and the run ends (a start refused before
+        any motion must not move the axis either).
+        """
         if self.mode == FAULT:
             return
         text = str(err)
         if isinstance(err, Exception) and not isinstance(err, DeviceError):
             text = f"{device}: {type(err).__name__}: {err}"  # a driver or controller bug: say where
+        elif not isinstance(err, Exception) and device and not text.startswith(f"{device}:"):
+            text = f"{device}: {text}"
+        if self.context is not None and device in ("ft", "axis", "world"):
+            try:
+                text += self.context()
+            except Exception:  # noqa: BLE001 - context is diagnosis only
+                pass
         text = text[:MAX_REASON_CHARS]
         self.fault = text
         self._fault_t = t
-        self._event(t, "fault", reason=text, device=device or "safety",
-                    error=type(err).__name__ if isinstance(err, Exception) else "limit")
+        action = self._actions.get(_FAULT_CLASS.get(device, "limit"), "retract") if retract else "hold-start"
+        if not retract:
+            self._retracted = self._hold = True
+        elif action == "hold" and self._axis_ok:
+            self._latched = self._hold = True
+        elif action == "quick_stop" and self._axis_ok:
+            try:
+                self.axis.quick_stop()  # type: ignore[attr-defined]
+                self._retracted = self._hold = True  # the drive stops itself; the run ends
+            except Exception:  # noqa: BLE001 - no quick stop to be had: the retract it is
+                action = "retract"
+        self._event(t, "fault", reason=text, device=device or "safety", action=action,
+                    error=error or (type(err).__name__ if isinstance(err, Exception) else "limit"))
         self._set_mode(t, FAULT, text)
 
     def _set_mode(self, t: float, mode: int, why: str) -> None:
         old = self.mode
         self.mode = mode
         self._mode_t0 = t
-        if mode == APPROACH:
-            self._approach_t0 = t
         self._event(t, "mode", mode=MODE_NAMES[mode], previous=MODE_NAMES[old], why=why)
+        if self.on_mode is not None:
+            try:
+                self.on_mode(MODE_NAMES[mode], why)
+            except Exception:  # noqa: BLE001 - reporting a mode must never break the tick
+                pass
 
     def _event(self, t: float, kind: str, **data: object) -> None:
         # rare (a handful per run): JSON here costs ~15 µs, acceptable off the steady path
         msg = {"t": t, "kind": kind, **data}
         try:
-            self.messages.push(MSG_EVENT, json.dumps(msg, default=str).encode())
+            if not self.messages.push(MSG_EVENT, json.dumps(msg, default=str).encode()):
+                self.messages_dropped += 1
         except ValueError:  # larger than a message slot: counted, never raised into the tick
             self.messages_dropped += 1
 
@@ -347,3 +497,6 @@ class ControlLoop:
             "mode": MODE_NAMES[self.mode],
         }
         self.messages.push(MSG_STATS, json.dumps(msg).encode())
+
+
+from hil.loop_commands import LoopCommands  # noqa: E402 - it imports this module's names

@@ -23,12 +23,13 @@ import time
 from typing import Any
 
 from drivers.errors import DeviceTimeoutError, TransportError
-from drivers.ethercat.driver import CspAxisDriver
+from drivers.ethercat.driver import CspAxisDriver, DriveLimits
 from drivers.kwr75.driver import Kwr75Driver
 from hil.config import RigConfig
 from sim_devices.ethercat_master import SimMaster
 from sim_devices.kwr75_twin import Kwr75Twin
-from sim_devices.world import SimWorld, check_scenario, run_world_process
+from sim_devices.faults import FaultSpec
+from sim_devices.world import STATUS_FAULTS_FIRED, STATUS_MAX_LAG_S, STATUS_RESYNCS, STATUS_SIZE, SimWorld, check_scenario, run_world_process
 
 #: how long lockstep waits for bytes to cross a pty before calling the pty broken, s
 PTY_CROSSING_TIMEOUT_S = 2.0
@@ -36,6 +37,10 @@ PTY_CROSSING_TIMEOUT_S = 2.0
 PTY_IN_WAITING_MAX = 4095
 #: how long the real-time world process may take to come up, s
 WORLD_START_TIMEOUT_S = 20.0
+#: how long the world process may take to end after being told to, s (then it is killed)
+WORLD_STOP_TIMEOUT_S = 3.0
+#: world lateness below this is not worth naming in a fault, s
+WORLD_LAG_REPORT_S = 0.01
 
 
 class LockstepSerial:
@@ -89,6 +94,18 @@ class LockstepSerial:
             self._twin.service()
 
 
+#: the drive's own speed limit sits this far above the supervisor's, so a healthy run never meets it
+DRIVE_SPEED_MARGIN = 1.25
+
+
+def drive_limits(cfg: RigConfig) -> DriveLimits:
+    """The limits written into the drive: the supervisor's, widened so only a runtime that is dead
+    or wrong ever meets them (the workspace by the position tolerance, the speed by a margin)."""
+    s = cfg.safety
+    return DriveLimits(x_min_m=s.x_min_m - s.position_tolerance_m, x_max_m=s.x_max_m + s.position_tolerance_m,
+                       max_speed_m_per_s=s.max_speed_m_per_s * DRIVE_SPEED_MARGIN)
+
+
 def _open_sim_master(wire: Any) -> SimMaster:
     master = SimMaster(wire)
     master.open("sim0")  # the interface name a pysoem master would open; the twin ignores it
@@ -98,7 +115,8 @@ def _open_sim_master(wire: Any) -> SimMaster:
 class Rig:
     """The devices of one rig, opened (``bring_up`` enables them), plus the simulated world if any."""
 
-    def __init__(self, cfg: RigConfig, *, lockstep: bool, seed: int | None = None) -> None:
+    def __init__(self, cfg: RigConfig, *, lockstep: bool, seed: int | None = None,
+                 faults: tuple[FaultSpec, ...] = ()) -> None:
         self.cfg = cfg
         self.lockstep = lockstep
         self.world: SimWorld | None = None
@@ -106,6 +124,9 @@ class Rig:
         self._stop: Any = None
         self._serial: LockstepSerial | None = None
         self._closed = False
+        self._status: Any = None  # the real-time world's status array (sim_devices.world.STATUS_*)
+        self._faults_reported = 0
+        self.faults = tuple(faults)
         self.ft: Kwr75Driver
         self.axis: CspAxisDriver
         period = cfg.period_s
@@ -115,11 +136,11 @@ class Rig:
                     raise TransportError("--lockstep needs a simulated rig (sim:// devices): hardware runs in real time")
                 self.ft = Kwr75Driver.from_url(cfg.ft.url, model=cfg.ft.model, stale_after_s=cfg.ft.stale_after_s)
                 self.axis = CspAxisDriver.from_url(cfg.axis.url, counts_per_m=cfg.axis.counts_per_m,
-                                                   max_step_m=cfg.axis.max_step_m)
+                                                   max_step_m=cfg.axis.max_step_m, limits=drive_limits(cfg))
             elif lockstep:
                 import serial
 
-                self.world = SimWorld(check_scenario(cfg.scenario, seed), counts_per_m=cfg.axis.counts_per_m)
+                self.world = SimWorld(check_scenario(cfg.scenario, seed, faults), counts_per_m=cfg.axis.counts_per_m)
                 try:
                     port = serial.Serial(self.world.ft.port_path, baudrate=460800, timeout=0)
                 except (OSError, serial.SerialException) as err:
@@ -127,22 +148,27 @@ class Rig:
                 self._serial = LockstepSerial(port, self.world.ft)
                 self.ft = Kwr75Driver(self._serial, model=cfg.ft.model, stale_after_s=cfg.ft.stale_after_s)
                 self.axis = CspAxisDriver(_open_sim_master(self.world.local_wire()), counts_per_m=cfg.axis.counts_per_m,
-                                          max_step_m=cfg.axis.max_step_m)
+                                          max_step_m=cfg.axis.max_step_m, limits=drive_limits(cfg))
             else:
                 from sim_devices.shm_wire import ShmWireClient
 
                 ctx = mp.get_context("spawn")
-                self._stop = ctx.Event()
+                # a pipe, not an Event: a world process killed or stopped while holding an Event's
+                # lock would hang the parent's set() for good
+                stop_r, self._stop = ctx.Pipe(duplex=False)
                 parent_conn, child_conn = ctx.Pipe()
+                self._status = ctx.RawArray("d", STATUS_SIZE)
                 cpu = 0 if (os.cpu_count() or 1) > 1 else None
                 self._proc = ctx.Process(
                     target=run_world_process,
-                    args=(check_scenario(cfg.scenario, seed), cfg.axis.counts_per_m, child_conn, self._stop, cpu),
+                    args=(check_scenario(cfg.scenario, seed, faults), cfg.axis.counts_per_m, child_conn, stop_r, cpu,
+                          "sleep", self._status),
                     name=f"hil-world-{cfg.name}",
                     daemon=True,
                 )
                 self._proc.start()
                 child_conn.close()
+                stop_r.close()
                 try:
                     if not parent_conn.poll(WORLD_START_TIMEOUT_S):
                         raise TransportError(f"simulated world did not come up within {WORLD_START_TIMEOUT_S} s")
@@ -153,7 +179,7 @@ class Rig:
                     parent_conn.close()
                 self.ft = Kwr75Driver.from_url(info["ft_port"], model=cfg.ft.model, stale_after_s=cfg.ft.stale_after_s)
                 self.axis = CspAxisDriver(_open_sim_master(ShmWireClient(info["axis_wire"])), counts_per_m=cfg.axis.counts_per_m,
-                                          max_step_m=cfg.axis.max_step_m)
+                                          max_step_m=cfg.axis.max_step_m, limits=drive_limits(cfg))
             self._period = period
             self._t_world = 0.0
             self._t_origin = 0.0
@@ -161,14 +187,14 @@ class Rig:
             self.close()
             raise
 
-    def bring_up(self) -> None:
+    def bring_up(self, *, reset_faults: bool = False) -> None:
         """Axis to OPERATION ENABLED (holding its position), sensor streaming.
 
         Separate from opening so the caller can do its real-time set-up in between: the world
         process is already spawned (it must not inherit SCHED_FIFO), and once the axis is in OP
         the slave's watchdog wants process data within 100 ms, which mlockall alone can eat.
         """
-        self.axis.bring_up(self.wait_cycle)
+        self.axis.bring_up(self.wait_cycle, reset_faults=reset_faults)
         self.ft.start()
 
     # -- time between ticks ----------------------------------------------------------------------
@@ -200,6 +226,38 @@ class Rig:
         self._t_world = t_world_s
         self.world.advance_to(t_world_s)
 
+    def fired_faults(self) -> list[tuple[float, FaultSpec]]:
+        """Scheduled faults that fired since the last call, with their world time (s).
+
+        In real time the world process only counts them; their time is then the scheduled one.
+        """
+        if self.world is not None:
+            fired = self.world.faults.fired
+        elif self._status is not None:
+            n = int(self._status[STATUS_FAULTS_FIRED])
+            specs = sorted(self.faults, key=lambda f: f.t_s)
+            fired = [(spec.t_s, spec) for spec in specs[:n]]
+        else:
+            return []
+        new = fired[self._faults_reported:]
+        self._faults_reported = len(fired)
+        return list(new)
+
+    def world_report(self) -> str:
+        """How far the real-time world process fell behind the wall clock ("" when it kept up or
+        there is none): a simulation that stalled must not read as a controller's fault."""
+        if self._status is None:
+            return ""
+        lag = self._status[STATUS_MAX_LAG_S]
+        resyncs = int(self._status[STATUS_RESYNCS])
+        alive = self._proc is not None and self._proc.is_alive()
+        if not alive:
+            return f"; the simulated world process is gone (exit status {self._proc.exitcode if self._proc else None})"
+        if lag < WORLD_LAG_REPORT_S and not resyncs:
+            return ""
+        return (f"; the simulated world itself fell up to {lag * 1e3:.1f} ms behind the wall clock "
+                f"(resynchronised {resyncs} times): the machine, not the controller, was late")
+
     def f_true(self) -> float:
         return self.world.f_true_N if self.world is not None else float("nan")
 
@@ -224,8 +282,12 @@ class Rig:
         if self.world is not None:
             self.world.close()
         if self._proc is not None:
-            self._stop.set()
-            self._proc.join(5.0)
+            try:
+                self._stop.send("stop")  # a few bytes into a pipe: never blocks
+            except OSError:
+                pass  # the world already exited; its end of the pipe is closed
+            self._stop.close()
+            self._proc.join(WORLD_STOP_TIMEOUT_S)
             if self._proc.is_alive():
-                self._proc.terminate()
-                self._proc.join(2.0)
+                self._proc.kill()  # SIGKILL ends a stopped (SIGSTOP) process too, where SIGTERM waits
+                self._proc.join(WORLD_STOP_TIMEOUT_S)

@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import mmap
 import os
+import secrets
 import struct
 from collections.abc import Sequence
 from multiprocessing import resource_tracker, shared_memory
@@ -69,6 +70,20 @@ _DROPPED = 24
 _MSG_HEADER = struct.Struct("<II")
 """Per-slot message header: kind (u32), payload length in bytes (u32)."""
 MESSAGE_HEADER_BYTES = _MSG_HEADER.size
+
+
+#: environment variable whose value starts every block name this project creates (``hil`` by
+#: default), so an operator (and the test suite's leak check) can tell whose blocks are whose
+SHM_PREFIX_ENV = "HIL_SHM_PREFIX"
+
+
+def _create_named(size: int) -> shared_memory.SharedMemory:
+    prefix = os.environ.get(SHM_PREFIX_ENV, "hil")
+    while True:
+        try:
+            return shared_memory.SharedMemory(name=f"{prefix}-ring-{secrets.token_hex(6)}", create=True, size=size)
+        except FileExistsError:  # 48 random bits collided: draw again
+            continue
 
 
 class _ShmRing:
@@ -104,7 +119,7 @@ class _ShmRing:
     def _create(cls, slot_bytes: int, capacity: int, width: int) -> Self:
         cls._check_geometry(capacity, slot_bytes)
         size = _OFF_SLOTS + slot_bytes * capacity
-        shm = shared_memory.SharedMemory(create=True, size=size)
+        shm = _create_named(size)
         # Nobody else can see the block yet, so struct's zero-fill is harmless here.
         _GEOMETRY.pack_into(shm.buf, 0, _MAGIC, cls._kind, slot_bytes, capacity, width)
         shm.buf[_GEOMETRY.size:_OFF_SLOTS] = bytes(_OFF_SLOTS - _GEOMETRY.size)
@@ -181,6 +196,12 @@ class _ShmRing:
     def pending(self) -> int:
         """Slots written and not yet consumed (as seen from this side, read from shared memory)."""
         return self._words[_HEAD] - self._words[_TAIL]
+
+    @property
+    def consumed(self) -> int:
+        """Slots the consumer has taken over the ring's life: a consumer that is alive but stopped
+        (SIGSTOP, a hung disk) shows as this not growing while ``pending`` does."""
+        return self._words[_TAIL]
 
     @property
     def dropped(self) -> int:

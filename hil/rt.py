@@ -16,6 +16,7 @@ import ctypes
 import ctypes.util
 import gc
 import os
+import select
 import subprocess
 import sys
 
@@ -27,16 +28,23 @@ MCL_CURRENT, MCL_FUTURE = 1, 2
 IDLE_POLL_ENV = "HIL_IDLE_POLL"
 #: how long restore waits for the poller to exit after its stdin closes, s
 IDLE_POLL_STOP_TIMEOUT_S = 2.0
+#: how long the poller may take to say it is ready, s
+IDLE_POLL_START_TIMEOUT_S = 10.0
+PR_SET_NAME = 15
 
 #: the poller: pin, drop to SCHED_IDLE, ask for SIGKILL if the parent dies, spin; every ~2**18
 #: iterations (a few ms) a zero-timeout select on stdin sees the parent close it (or vanish)
 _IDLE_POLL_CODE = """
-import ctypes, os, select, sys
+import ctypes, os, select, signal, sys
+for sig in (signal.SIGINT, signal.SIGHUP, signal.SIGQUIT, signal.SIGTSTP, signal.SIGTTIN, signal.SIGTTOU):
+    signal.signal(sig, signal.SIG_IGN)  # the parent ends it (stdin closed) or it dies with the parent
 cpu = int(sys.argv[1])
 os.sched_setaffinity(0, {cpu})
 os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
 try:
-    ctypes.CDLL(None).prctl(1, 9, 0, 0, 0)  # PR_SET_PDEATHSIG, SIGKILL
+    libc = ctypes.CDLL(None)
+    libc.prctl(1, 9, 0, 0, 0)  # PR_SET_PDEATHSIG, SIGKILL
+    libc.prctl(15, ctypes.c_char_p(b"hil-idle"), 0, 0, 0)  # PR_SET_NAME: /proc/<pid>/comm
 except (OSError, AttributeError):
     pass
 sys.stdout.write("ready\\n")
@@ -59,6 +67,25 @@ def _libc() -> ctypes.CDLL | None:
         return ctypes.CDLL(name or "libc.so.6", use_errno=True)
     except OSError:
         return None
+
+
+def set_process_name(name: str) -> bool:
+    """Set ``/proc/self/comm`` (what ``ps``, ``top`` and ``pgrep`` show) to ``name``.
+
+    Args:
+        name: at most 15 bytes of ASCII (the kernel's TASK_COMM_LEN less the NUL).
+
+    Returns:
+        True if the kernel took it.
+
+    Raises:
+        ValueError: if the name is empty, not ASCII or longer than 15 bytes.
+    """
+    raw = name.encode("ascii", "strict") if name.isascii() else b""
+    if not 0 < len(raw) <= 15:
+        raise ValueError(f"process name {name!r}: expected 1 to 15 ASCII characters")
+    libc = _libc()
+    return libc is not None and libc.prctl(PR_SET_NAME, ctypes.c_char_p(raw), 0, 0, 0) == 0
 
 
 def _under_hypervisor() -> bool:
@@ -101,7 +128,10 @@ def start_idle_poller(cpu: int) -> str:
     except OSError as err:
         return f"refused: {err.strerror or err}"
     assert proc.stdout is not None
-    line = proc.stdout.readline()  # the poller is pinned and at SCHED_IDLE before it says so
+    # the poller is pinned and at SCHED_IDLE before it says so; a poller that never says so (stopped,
+    # hung) must not hang the runtime
+    ready, _, _ = select.select([proc.stdout], [], [], IDLE_POLL_START_TIMEOUT_S)
+    line = proc.stdout.readline() if ready else b""
     if line.strip() != b"ready":
         proc.kill()
         proc.wait()

@@ -50,12 +50,16 @@ def _os_children() -> set[int]:
     return out
 
 
+# every block this test session's processes create (rings, wires, in children too: spawn passes
+# the environment on) carries this prefix, so another pytest or daemon on the machine is not
+# blamed on a test of this one
+SHM_PREFIX = f"hiltest{os.getpid()}"
+os.environ["HIL_SHM_PREFIX"] = SHM_PREFIX
+
+
 def _shm_blocks() -> set[str]:
-    # zenoh keeps "<n>.zenoh" blocks for its shared-memory transport until its process exits, and
-    # multiprocessing's named semaphores ("sem.*") live as long as their Queue/Event objects,
-    # which module-scoped fixtures hold across tests; the blocks this project creates are the rest
     try:
-        return {n for n in os.listdir("/dev/shm") if not n.endswith(".zenoh") and not n.startswith("sem.")}
+        return {n for n in os.listdir("/dev/shm") if n.startswith(SHM_PREFIX + "-")}
     except OSError:
         return set()
 
@@ -103,6 +107,14 @@ def _cmdline(pid: int) -> str:
             return fh.read().replace(b"\0", b" ").decode(errors="replace").strip()
     except OSError:
         return ""
+
+
+@pytest.fixture(scope="session", autouse=True)
+def token_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Command tokens of the runs a test starts go to a temporary directory, never the user's."""
+    d = tmp_path_factory.mktemp("tokens")
+    os.environ["HIL_TOKEN_DIR"] = str(d)
+    return d
 
 
 @pytest.fixture
