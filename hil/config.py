@@ -62,6 +62,8 @@ class AxisConfig:
     max_step_m: float = 0.001
     #: the drive's process-data watchdog, s (the EtherCAT SM watchdog: 100 ms by default)
     watchdog_s: float = 0.1
+    #: written into the drive as 0x6072 (per mille of rated torque) when given
+    max_torque_permille: int | None = None
 
     @property
     def simulated(self) -> bool:
@@ -100,6 +102,8 @@ class SafetyConfig:
     position_tolerance_m: float = 0.001
     #: the longest gap between two ticks before the loop calls itself stalled (a fault), s
     max_stall_s: float = 0.05
+    #: the largest share of deadlines a second may miss before it is a fault
+    max_miss_rate: float = 0.1
     #: losing contact in contact mode (not in a planned ramp-down) is a fault
     contact_loss_is_fault: bool = True
     #: per fault class (FAULT_CLASSES), what the supervisor does: FAULT_ACTIONS
@@ -343,6 +347,7 @@ def parse_config(data: Mapping[str, Any], path: str = "<config>") -> RigConfig:
         counts_per_m=axt.number("counts_per_m", 1.0e7, 1.0, 1.0e12, lo_open=True),
         max_step_m=axt.number("max_step_m", 0.001, 0.0, 1.0, lo_open=True),
         watchdog_s=axt.number("watchdog_s", 0.1, 0.001, 10.0),
+        max_torque_permille=axt.integer("max_torque_permille", None, 1, 0xFFFF) if "max_torque_permille" in axt.data else None,
     )
     axt.done()
     devices.done()
@@ -370,6 +375,7 @@ def parse_config(data: Mapping[str, Any], path: str = "<config>") -> RigConfig:
         stop_timeout_s=st.number("stop_timeout_s", 5.0, 0.1, 600.0),
         position_tolerance_m=st.number("position_tolerance_m", 0.001, 0.0, 1.0),
         max_stall_s=st.number("max_stall_s", 0.05, 0.0, 10.0, lo_open=True),
+        max_miss_rate=st.number("max_miss_rate", 0.1, 0.0, 1.0),
         contact_loss_is_fault=st.boolean("contact_loss_is_fault", True),
         actions=_actions(st.table("actions")),
     )

@@ -137,6 +137,7 @@ class ControlLoop:
         self._controller_ok = True
         self._world_ok = True
         self._first = True
+        self._window = (0, 0)  # (misses, deadlines) at the start of this stats period
         self._hold = False  # the axis holds its last command (a refused start, a held fault, a quick stop)
         self._latched = False  # a held fault: the run waits for reset_fault or stop
         self._actions = cfg.safety.actions
@@ -272,6 +273,11 @@ class ControlLoop:
             self._publish_stats(t)
             if self.health is not None and (reason := self.health()) is not None:
                 self._enter_fault(t, reason, "sidecar")
+            c = self.clock
+            missed, slots = c.misses - self._window[0], (c.ticks + c.misses) - self._window[1]
+            self._window = (c.misses, c.ticks + c.misses)
+            if self.mode != FAULT and (reason := sup.miss_rate_fault(missed, slots)) is not None:
+                self._enter_fault(t, reason)
         self.clock.tick_done()
         if self.after_tick is not None:
             try:

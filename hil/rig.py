@@ -103,7 +103,8 @@ def drive_limits(cfg: RigConfig) -> DriveLimits:
     or wrong ever meets them (the workspace by the position tolerance, the speed by a margin)."""
     s = cfg.safety
     return DriveLimits(x_min_m=s.x_min_m - s.position_tolerance_m, x_max_m=s.x_max_m + s.position_tolerance_m,
-                       max_speed_m_per_s=s.max_speed_m_per_s * DRIVE_SPEED_MARGIN)
+                       max_speed_m_per_s=s.max_speed_m_per_s * DRIVE_SPEED_MARGIN,
+                       max_torque_permille=cfg.axis.max_torque_permille)
 
 
 def _open_sim_master(wire: Any) -> SimMaster:

@@ -184,9 +184,14 @@ class _Run:
         cfg = self.cfg
         token = None
         if cfg.telemetry.enabled:
-            from hil.token import load_or_create_token
+            from hil.token import TokenError, load_or_create_token, token_dir
 
-            token = load_or_create_token(cfg.name)
+            try:
+                token = load_or_create_token(cfg.name)
+            except (TokenError, OSError) as err:  # before anything starts: a config error
+                raise ConfigError(cfg.path, "HIL_TOKEN_DIR", str(token_dir()),
+                                  f"a directory where the command token can be kept ({err}); or run with "
+                                  f"--no-telemetry") from None
         return SidecarConfig(
             rig=cfg.name, controller=cfg.controller, fields=self.fields, mode_names=MODE_NAMES,
             record_path=self.record_path, listen=tuple(cfg.telemetry.listen), connect=tuple(cfg.telemetry.connect),

@@ -79,3 +79,10 @@ class Supervisor:
             return None
         return (f"the control loop stalled: {gap_s * 1e3:.1f} ms between two ticks ({missed} deadlines missed), more "
                 f"than safety.max_stall_s = {self.cfg.max_stall_s * 1e3:g} ms")
+
+    def miss_rate_fault(self, missed: int, deadlines: int) -> str | None:
+        """A reason to stop when more than ``max_miss_rate`` of the deadlines of a window were missed."""
+        if deadlines <= 0 or missed <= self.cfg.max_miss_rate * deadlines:
+            return None
+        return (f"the control loop missed {missed} of {deadlines} deadlines in the last second "
+                f"({missed / deadlines:.1%}), more than safety.max_miss_rate = {self.cfg.max_miss_rate:.0%}")

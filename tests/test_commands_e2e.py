@@ -6,6 +6,7 @@ back. The recording then holds every command, accepted or refused.
 """
 from __future__ import annotations
 
+import io
 import json
 import os
 import signal
@@ -13,14 +14,16 @@ import socket
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
 from rigutil import ROOT, free_port, mcap_finished, read_mcap
+from hil.cmd_client import info
 from test_processes import Daemon
 
-CMD_TIMEOUT_S = 30.0
+CMD_TIMEOUT_S = 10.0
 
 
 class ZenohDaemon(Daemon):
@@ -40,21 +43,45 @@ class ZenohDaemon(Daemon):
             start_new_session=True)
         self.stderr = ""
 
-    def cmd(self, *words: str, token_dir: Path | None = None) -> subprocess.CompletedProcess[str]:
-        # the user's own token directory is searched too: point it at an empty one
-        home = self.token_dir.parent / "home"
-        env = dict(os.environ, PYTHONPATH=str(ROOT), HIL_TOKEN_DIR=str(token_dir or self.token_dir),
-                   HOME=str(home), XDG_STATE_HOME=str(home / "state"))
-        return subprocess.run([sys.executable, "-m", "hil.cli", "cmd", "default", *words, "--connect", self.endpoint],
-                              env=env, capture_output=True, text=True, timeout=CMD_TIMEOUT_S)
+    def cmd(self, *words: str, token_dir: Path | None = None, token: str | None = None) -> Result:
+        """`hil cmd default WORDS...` in this process: a python start per command (zenoh's import
+        alone is about a second of CPU) would steal the simulated world's core on a 2-core machine."""
+        from hil.cmd_client import cmd
+
+        out, err = io.StringIO(), io.StringIO()
+        home = self.token_dir.parent / "home"  # the user's own token directory is searched too: an empty one
+        env = {"HIL_TOKEN_DIR": str(token_dir or self.token_dir), "HOME": str(home), "XDG_STATE_HOME": str(home / "s")}
+        old = {k: os.environ.get(k) for k in env}
+        os.environ.update(env)
+        try:
+            code = cmd("default", words[0], list(words[1:]), connect=[self.endpoint], token=token,
+                       timeout_s=CMD_TIMEOUT_S, out=out, err=err) if words[0] != "info" else \
+                info("default", [self.endpoint], CMD_TIMEOUT_S, out=out, err=err)
+        finally:
+            for k, v in old.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+        return Result(code, out.getvalue(), err.getvalue())
+
+
+@dataclass
+class Result:
+    returncode: int
+    stdout: str
+    stderr: str
 
 
 @pytest.fixture
 def zdaemon(tmp_path: Path):
     made: list[Daemon] = []
 
-    def start(extra_toml: str = "") -> ZenohDaemon:
-        text = (ROOT / "deploy/rigs/default.toml").read_text().replace("\n[telemetry]", "\n" + extra_toml + "\n[telemetry]")
+    def start(*replace: tuple[str, str]) -> ZenohDaemon:
+        text = (ROOT / "deploy/rigs/default.toml").read_text()
+        for old, new in replace:
+            assert old in text
+            text = text.replace(old, new)
         rig = tmp_path / "rig.toml"
         rig.write_text(text)
         d = ZenohDaemon(tmp_path, rig)
@@ -87,9 +114,7 @@ def test_commands_reach_the_loop_and_every_one_is_recorded(zdaemon, tmp_path: Pa
     assert r.returncode == 2  # refused locally, never sent
     r = d.cmd("stop", token_dir=tmp_path / "elsewhere")
     assert r.returncode == 2 and "token" in r.stderr
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    r = subprocess.run([sys.executable, "-m", "hil.cli", "cmd", "default", "stop", "--connect", d.endpoint,
-                        "--token", "0" * 64], env=env, capture_output=True, text=True, timeout=CMD_TIMEOUT_S)
+    r = d.cmd("stop", token="0" * 64)
     assert r.returncode == 1 and "token is missing or wrong" in r.stderr
     r = d.cmd("switch_controller", "impedance")
     assert r.returncode == 0 and "switched to impedance" in r.stdout, r.stderr
@@ -113,15 +138,20 @@ def test_commands_reach_the_loop_and_every_one_is_recorded(zdaemon, tmp_path: Pa
     assert token.encode() not in raw and b"0" * 64 not in raw  # no token in the recording
     tel = rec["/telemetry"]
     t_set = cmds[0]["t"]
-    settled = [r["fd"] for r in tel if t_set + 0.3 < r["t"] < cmds[3]["t"]]
-    assert settled and all(abs(fd - 5.0) < 1e-9 for fd in settled)
+    t_stop = [e for e in rec["/event"] if e["kind"] == "mode" and e["mode"] == "retract"][0]["t"]
+    ramp = [(r["t"], r["fd"]) for r in tel if t_set <= r["t"] < t_stop]
+    # fd ramps from its value when the tick took the command (the approach may still be ramping
+    # it up) to 5 N over 0.2 s
+    f0 = ramp[0][1]
+    bad = [(t, fd) for t, fd in ramp if abs(fd - (f0 + (5.0 - f0) * min(1.0, (t - t_set) / 0.2))) > 1e-9]
+    assert not bad, (t_set, bad[:5])
 
 
 def test_a_held_fault_is_resumed_by_reset_fault(zdaemon) -> None:
-    d = zdaemon('[safety.actions]\nlimit = "hold"\n')
-    # freeze the control process for 70 ms: a stall (limit class) shorter than the drive's 100 ms watchdog
+    d = zdaemon(('limit = "retract"', 'limit = "hold"'), ("max_stall_s = 0.08", "max_stall_s = 0.03"))
+    # freeze the control process for 60 ms: a stall (limit class) shorter than the drive's 100 ms watchdog
     os.kill(d.proc.pid, signal.SIGSTOP)
-    time.sleep(0.07)
+    time.sleep(0.06)
     os.kill(d.proc.pid, signal.SIGCONT)
     d.wait_for("STATUS=default: fault")
     r = d.cmd("reset_fault")

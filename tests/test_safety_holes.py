@@ -398,3 +398,20 @@ def test_unknown_fault_action_is_a_config_error() -> None:
     d["safety"]["actions"] = {"drive": "hold"}
     with pytest.raises(ConfigError, match=r"safety\.actions\.drive"):
         parse_config(d, "x.toml")
+
+
+def test_deadline_watchdog_on_stalls_and_on_the_miss_rate() -> None:
+    sup = Supervisor(SafetyConfig(max_stall_s=0.05, max_miss_rate=0.1), PERIOD_S)
+    assert sup.stall_fault(0.05, 24) is None
+    reason = sup.stall_fault(0.3, 149)
+    assert reason is not None and "300.0 ms between two ticks (149 deadlines missed)" in reason
+    assert sup.miss_rate_fault(50, 500) is None  # 10 %: at the limit, not beyond
+    reason = sup.miss_rate_fault(51, 500)
+    assert reason is not None and "missed 51 of 500 deadlines" in reason and "max_miss_rate = 10%" in reason
+
+
+def test_a_token_that_cannot_be_kept_is_a_config_error_before_anything_starts(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.setenv("HIL_TOKEN_DIR", "/proc/no-such-dir/tokens")
+    with pytest.raises(ConfigError, match=r"HIL_TOKEN_DIR = '/proc/no-such-dir/tokens': expected a directory"):
+        run(rig(telemetry=True), lockstep=True, duration_s=1.0, record_path=str(tmp_path / "t.mcap"), out=io.StringIO())
+    assert not (tmp_path / "t.mcap").exists()
