@@ -135,6 +135,7 @@ class ControlLoop:
         self._retracted = False
         self._fault_t = math.inf
         self._controller_ok = True
+        self._signals_ok = True  # the controller's signals fit this run's columns (False after a switch to another kind)
         self._world_ok = True
         self._first = True
         self._window = (0, 0)  # (misses, deadlines) at the start of this stats period
@@ -328,7 +329,7 @@ class ControlLoop:
             return NAN
 
     def _signals_or_nan(self, t: float) -> tuple[float, ...] | list[float]:
-        if self._controller_ok:
+        if self._controller_ok and self._signals_ok:
             try:
                 return self.ctrl.signals()
             except Exception as err:  # noqa: BLE001

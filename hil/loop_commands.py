@@ -143,8 +143,7 @@ class LoopCommands:
         loop.ctrl = new
         loop._controller_ok = True
         same = tuple(new.signal_names) == loop._signal_names
-        if not same:
-            loop._controller_ok = False  # signal columns read NaN: this run's sample width is fixed
+        loop._signals_ok = same  # otherwise the signal columns read NaN: this run's sample width is fixed
         return True, (f"switched to {name} ({'rig parameters' if params else 'its defaults'})"
                       + ("" if same else f"; its signals are not recorded (the run's columns are {loop.cfg.controller}'s)"))
 

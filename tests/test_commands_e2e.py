@@ -145,6 +145,11 @@ def test_commands_reach_the_loop_and_every_one_is_recorded(zdaemon, tmp_path: Pa
     f0 = ramp[0][1]
     bad = [(t, fd) for t, fd in ramp if abs(fd - (f0 + (5.0 - f0) * min(1.0, (t - t_set) / 0.2))) > 1e-9]
     assert not bad, (t_set, bad[:5])
+    # after the switch to impedance, variable damping's own signals are not recorded (NaN -> null)
+    t_switch = next(c["t"] for c in cmds if c["verb"] == "switch_controller")
+    after = [r for r in tel if t_switch <= r["t"] < t_stop]
+    assert after and all(r["sigma"] is None for r in after)
+    assert all(r["sigma"] is not None for r in tel if t_set <= r["t"] < t_switch)
 
 
 def test_a_held_fault_is_resumed_by_reset_fault(zdaemon) -> None:
