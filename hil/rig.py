@@ -94,6 +94,17 @@ class LockstepSerial:
             self._twin.service()
 
 
+def _world_main(*args: Any) -> None:
+    """The real-time world process: its errors as one line on stderr (the journal), never a traceback."""
+    import sys
+
+    try:
+        run_world_process(*args)
+    except Exception as err:  # noqa: BLE001
+        print(f"hil-world: {type(err).__name__}: {err}", file=sys.stderr, flush=True)
+        sys.exit(1)
+
+
 #: the drive's own speed limit sits this far above the supervisor's, so a healthy run never meets it
 DRIVE_SPEED_MARGIN = 1.25
 
@@ -161,7 +172,7 @@ class Rig:
                 self._status = ctx.RawArray("d", STATUS_SIZE)
                 cpu = 0 if (os.cpu_count() or 1) > 1 else None
                 self._proc = ctx.Process(
-                    target=run_world_process,
+                    target=_world_main,
                     args=(check_scenario(cfg.scenario, seed, faults), cfg.axis.counts_per_m, child_conn, stop_r, cpu,
                           "sleep", self._status),
                     name=f"hil-world-{cfg.name}",

@@ -169,6 +169,7 @@ class _Run:
         self.proc: Any = None
         self.stop_w: Any = None
         self.stalled = False
+        self.start_failed = False
         self.status = EXIT_OK
 
     def _say(self, text: str) -> None:
@@ -219,15 +220,18 @@ class _Run:
         self.proc.start()
         stop_r.close()
         ready_w.close()
+        said = f"it did not answer within {SIDECAR_START_TIMEOUT_S:g} s"
         try:
-            ok = ready_r.poll(SIDECAR_START_TIMEOUT_S) and ready_r.recv() == "ready"
+            if ready_r.poll(SIDECAR_START_TIMEOUT_S):
+                said = ready_r.recv()
         except (EOFError, OSError):
-            ok = False
+            said = "it exited before it was up"
         finally:
             ready_r.close()
-        if not ok:
-            self._say(_sidecar_failed(self.cfg, self.record_path, f"exit status {self.proc.exitcode}, its error is above"))
-        return ok
+        if said != "ready":
+            self.start_failed = True
+            self._say(_sidecar_failed(self.cfg, self.record_path, said.removeprefix("error: ")))
+        return said == "ready"
 
     def run(self) -> int:
         cfg, out = self.cfg, self.out
@@ -358,7 +362,7 @@ class _Run:
                       f"(the recording ends at its last flushed chunk: `hil recover` finishes it)")
             proc.kill()  # SIGKILL: SIGTERM would wait on a stopped process
             proc.join(SIDECAR_JOIN_TIMEOUT_S)
-        if proc.exitcode != 0 and self.status == EXIT_OK:
+        if proc.exitcode != 0 and self.status == EXIT_OK and not self.start_failed:
             self._say(f"hil: the recording/telemetry sidecar failed (exit status {proc.exitcode}): "
                       f"the recording may be incomplete")
             self.status = EXIT_SIDECAR
@@ -454,7 +458,17 @@ def _sidecar_main(cfg: SidecarConfig, stop: Any, cpu: int | None, ready: Any = N
         os.nice(SIDECAR_NICE)
     except OSError:
         pass
-    run_sidecar(cfg, stop, ready)
+    try:
+        run_sidecar(cfg, stop, ready)
+    except Exception as err:  # noqa: BLE001 - one line for the parent and the journal, never a traceback
+        text = f"{type(err).__name__}: {err}"
+        try:
+            if ready is not None and not ready.closed:
+                ready.send(f"error: {text}")  # the parent is still waiting: it says why
+        except OSError:
+            pass
+        print(f"hil-sidecar: {text}", file=sys.stderr, flush=True)
+        sys.exit(1)
 
 
 class _StopSignals:

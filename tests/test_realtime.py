@@ -180,4 +180,6 @@ def test_realtime_run_with_a_taken_endpoint_stops_before_bring_up(tmp_path: Path
         )
     assert done.returncode == 4, done.stderr
     assert f"Is another run listening on {endpoint}" in done.stderr
+    assert "Address already in use" in done.stderr  # the sidecar's own reason, in one line
+    assert "Traceback" not in done.stderr and "may be incomplete" not in done.stderr
     assert "real-time setup" not in done.stderr  # nothing was brought up
