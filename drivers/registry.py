@@ -1,0 +1,35 @@
+"""Device kinds by name, imported lazily (python-can's interface registry is the model).
+
+A rig file names a device's ``kind``; ``load(kind)`` imports its module only then, so a rig that
+does not use a kind never imports its dependencies (pysoem, canopen, nidaqmx). Adding a kind is
+a driver package, its twin and one line here.
+"""
+from __future__ import annotations
+
+import importlib
+
+from drivers.base import Device
+
+#: kind -> "module:Class"
+KINDS: dict[str, str] = {
+    "jr3": "drivers.jr3.driver:Jr3Driver",
+    "cia402": "drivers.canopen402.driver:Cia402CanDriver",
+}
+
+
+def load(kind: str) -> type[Device]:
+    """The ``Device`` class of ``kind``.
+
+    Raises:
+        KeyError: an unknown kind, listing the known ones.
+        ImportError: the kind's module (or a package it needs) cannot be imported, naming it.
+    """
+    if kind not in KINDS:
+        raise KeyError(f"unknown device kind {kind!r}: expected one of {', '.join(sorted(KINDS))}")
+    module, _, cls = KINDS[kind].partition(":")
+    try:
+        mod = importlib.import_module(module)
+    except ImportError as err:
+        raise ImportError(f"device kind {kind!r} needs {module}: {err}") from err
+    out: type[Device] = getattr(mod, cls)
+    return out
