@@ -48,12 +48,15 @@ def test_realtime_clock_counts_lost_slots_and_skips_ahead() -> None:
     t_before = c.now_s()
     _burn(3.5 * period)  # a stall: the next deadlines pass while this tick runs
     c.wait()
-    lost = c.misses
+    # this wait's own losses, not the running total: the first wait may have lost slots too when
+    # the machine stalled before it (the flake this test once had)
+    lost = c.last_lost
     assert lost >= 2  # deadlines +1 and +2 periods are lost (more if the machine stalls too)
     # no catch-up burst: the tick runs on the latest passed deadline, the lost ones are skipped
     assert c.now_s() - t_before == pytest.approx((lost + 1) * period, abs=1e-9)
     assert c.ticks == 2
     c.tick_done()
     c.wait()  # the next tick is the next deadline on the grid (unless the machine stalled again)
-    assert c.now_s() - t_before == pytest.approx((c.misses + 2) * period, abs=1e-9)
+    assert c.now_s() - t_before == pytest.approx((lost + 1 + c.last_lost + 1) * period, abs=1e-9)
     assert c.ticks == 3
+    assert 0.0 < c.last_gap_s < (c.last_lost + 2) * period  # the gap the stall watchdog judges: wake to wake
