@@ -31,6 +31,9 @@ def pytest_addoption(parser: pytest.Parser) -> None:
     parser.addoption("--device-axis", default=None, metavar="URL",
                      help="run the axis contract suite against this drive, e.g. ethercat://eth0?slave=1 "
                           "(it MOVES the axis by 10 µm: clear the workspace)")
+    parser.addoption("--device-jr3", default=None, metavar="URL",
+                     help="run the JR3 contract suite against this sensor, e.g. jr3://pci/0000:03:00.0?channel=0 "
+                          "(it resets the sensor's DSP offsets to the current reading)")
 
 
 def _os_children() -> set[int]:

@@ -1,16 +1,13 @@
 """Contract tier for the JR3: what any JR3 must do, on the twin (lockstep) or on hardware.
 
-Without ``HIL_DEVICE_JR3`` the suite runs against the twin, its world advanced one 1 ms period
-per wait cycle. With ``HIL_DEVICE_JR3=jr3://pci/0000:03:00.0?channel=0`` (any ``Jr3Driver``
-URL) the same tests also run against that sensor, a wait cycle being a 1 ms sleep. (An
-environment variable because pytest options live in tests/conftest.py; the lead is to move it
-to a ``--device-jr3`` option beside ``--device-ft``.) The offsets test resets the sensor's DSP
-offsets (command 0x0800): the zero a lab set by hand is replaced by the current reading.
+The suite runs against the twin, its world advanced one 1 ms period per wait cycle. With
+``--device-jr3 jr3://pci/0000:03:00.0?channel=0`` (any ``Jr3Driver`` URL) it runs against that
+sensor instead, a wait cycle being a 1 ms sleep. The offsets test resets the sensor's DSP offsets
+(command 0x0800): the zero a lab set by hand is replaced by the current reading.
 """
 from __future__ import annotations
 
 import math
-import os
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -20,7 +17,6 @@ import pytest
 from drivers.jr3 import protocol as p
 from drivers.jr3.driver import Jr3Driver, Jr3ShmTransport
 
-HARDWARE_URL = os.environ.get("HIL_DEVICE_JR3")
 PERIOD_S = 1e-3
 FRESH_WITHIN_CYCLES = 20
 """A fresh filter2 sample must come within this many 1 ms cycles (it updates at 2 kHz)."""
@@ -33,10 +29,11 @@ class Jr3Under:
     now_s: Callable[[], float]
 
 
-@pytest.fixture(params=["twin"] + (["hardware"] if HARDWARE_URL else []))
+@pytest.fixture
 def jr3(request: pytest.FixtureRequest) -> Iterator[Jr3Under]:
-    if request.param == "hardware":
-        driver = Jr3Driver.from_url("jr3", HARDWARE_URL or "")
+    url = request.config.getoption("--device-jr3")
+    if url:
+        driver = Jr3Driver.from_url("jr3", url)
         t0 = time.monotonic()
         try:
             yield Jr3Under(driver, lambda: time.sleep(PERIOD_S), lambda: time.monotonic() - t0)
