@@ -31,6 +31,11 @@ def pytest_addoption(parser: pytest.Parser) -> None:
     parser.addoption("--device-axis", default=None, metavar="URL",
                      help="run the axis contract suite against this drive, e.g. ethercat://eth0?slave=1 "
                           "(it MOVES the axis by 10 µm: clear the workspace)")
+    parser.addoption("--device-can-axis", default=None, metavar="URL",
+                     help="run the CANopen CiA 402 contract suite against this drive, e.g. can://socketcan/can0?node=2 "
+                          "(it MOVES the axis by 10 µm: clear the workspace)")
+    parser.addoption("--device-can-counts-per-m", default=None, metavar="N",
+                     help="encoder counts per metre of the --device-can-axis drive")
     parser.addoption("--device-jr3", default=None, metavar="URL",
                      help="run the JR3 contract suite against this sensor, e.g. jr3://pci/0000:03:00.0?channel=0 "
                           "(it resets the sensor's DSP offsets to the current reading)")

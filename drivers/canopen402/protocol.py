@@ -1,0 +1,160 @@
+"""CANopen (CiA 301) constants and pure helpers for CiA 402 drives: COB-IDs, NMT, EMCY, SDO aborts.
+
+Pure data and functions, shared by the CAN driver and its twin (as ``drivers.cia402.protocol``
+is). Sources: ``shared/reference/devices.md`` section 3.1 (canopen's ``nmt.py``, ``emcy.py``,
+``sdo/exceptions.py``, ``pdo/base.py``) and 3.2; EMCY codes after CiA 301 / CiA 402 (the SSC
+``cia402appl.h`` sample).
+"""
+from __future__ import annotations
+
+import struct
+from typing import Final
+
+from drivers.cia402 import protocol as p402
+
+COB_NMT: Final = 0x000
+COB_SYNC: Final = 0x080
+COB_EMCY: Final = 0x080  # + node id
+COB_TPDO: Final = (0x180, 0x280, 0x380, 0x480)  # + node id
+COB_RPDO: Final = (0x200, 0x300, 0x400, 0x500)  # + node id
+COB_SDO_TX: Final = 0x580  # server -> client, + node id
+COB_SDO_RX: Final = 0x600  # client -> server, + node id
+COB_HEARTBEAT: Final = 0x700  # + node id
+PDO_NOT_VALID: Final = 1 << 31
+PDO_SYNC_EVERY: Final = 1  # transmission type: synchronous, every SYNC
+
+NMT_START: Final = 0x01
+NMT_STOP: Final = 0x02
+NMT_PRE_OPERATIONAL: Final = 0x80
+NMT_RESET_NODE: Final = 0x81
+NMT_RESET_COMMUNICATION: Final = 0x82
+
+HB_BOOTUP: Final = 0x00
+HB_STOPPED: Final = 0x04
+HB_OPERATIONAL: Final = 0x05
+HB_PRE_OPERATIONAL: Final = 0x7F
+NMT_STATE_NAMES: Final[dict[int, str]] = {
+    HB_BOOTUP: "INITIALISING (boot-up)", HB_STOPPED: "STOPPED", HB_OPERATIONAL: "OPERATIONAL",
+    80: "SLEEP", 96: "STANDBY", HB_PRE_OPERATIONAL: "PRE-OPERATIONAL",
+}
+
+EMCY_STRUCT: Final = struct.Struct("<HB5s")  # error code, error register 0x1001, manufacturer bytes
+
+OBJ_DEVICE_TYPE: Final = 0x1000
+OBJ_ERROR_REGISTER: Final = 0x1001
+OBJ_HEARTBEAT_TIME: Final = 0x1017  # u16, ms; 0 = off
+OBJ_RPDO_COMM: Final = 0x1400
+OBJ_RPDO_MAP: Final = 0x1600
+OBJ_TPDO_COMM: Final = 0x1800
+OBJ_TPDO_MAP: Final = 0x1A00
+OBJ_TORQUE_ACTUAL: Final = 0x6077  # i16, per mille of rated torque
+DEVICE_TYPE_PROFILE_MASK: Final = 0xFFFF
+PROFILE_402: Final = 402
+
+SUPPORTED_MODE_BITS: Final[dict[int, int]] = {  # 0x6502 bit per mode (canopen p402 SUPPORTED)
+    int(p402.OperationMode.CYCLIC_SYNCHRONOUS_POSITION): 0x0080,
+    int(p402.OperationMode.CYCLIC_SYNCHRONOUS_VELOCITY): 0x0100,
+    int(p402.OperationMode.CYCLIC_SYNCHRONOUS_TORQUE): 0x0200,
+}
+
+#: EMCY / 0x603F error codes beyond drivers.cia402.protocol.ERROR_CODES (CiA 301 / 402 names)
+EMCY_CODES: Final[dict[int, str]] = {
+    0x1000: "generic error",
+    0x2300: "current, device output side",
+    0x2320: "short circuit / earth leakage (device output side)",
+    0x3000: "voltage",
+    0x3220: "DC link under-voltage",
+    0x4000: "temperature",
+    0x5000: "device hardware",
+    0x6000: "device software",
+    0x7300: "sensor",
+    0x7305: "incremental sensor 1 fault",
+    0x8000: "monitoring",
+    0x8110: "CAN overrun (objects lost)",
+    0x8120: "CAN in error passive mode",
+    0x8140: "recovered from bus off",
+    0x8210: "PDO not processed due to length error",
+    0x8600: "positioning controller",
+    0x8612: "reference limit",
+    0xFF00: "device specific",
+}
+
+
+def emcy_text(code: int) -> str:
+    """The name of an EMCY / 0x603F error code.
+
+    Args:
+        code: The 16-bit error code.
+
+    Returns:
+        The standard's name (CiA 402 table first, then CiA 301's), or a text naming the code's class.
+    """
+    if code in p402.ERROR_CODES:
+        return p402.ERROR_CODES[code]
+    if code in EMCY_CODES:
+        return EMCY_CODES[code]
+    for mask in (0xFFF0, 0xFF00, 0xF000):
+        if code & mask in EMCY_CODES:
+            return f"{EMCY_CODES[code & mask]} (code 0x{code:04X})"
+    return p402.error_text(code)
+
+
+#: SDO abort codes (CiA 301; canopen sdo/exceptions.py names)
+SDO_ABORTS: Final[dict[int, str]] = {
+    0x05030000: "toggle bit not alternated",
+    0x05040000: "SDO protocol timed out",
+    0x05040001: "client/server command specifier not valid or unknown",
+    0x05040005: "out of memory",
+    0x06010000: "unsupported access to an object",
+    0x06010001: "attempt to read a write only object",
+    0x06010002: "attempt to write a read only object",
+    0x06020000: "object does not exist in the object dictionary",
+    0x06040041: "object cannot be mapped to the PDO",
+    0x06040042: "the number and length of the objects to be mapped would exceed PDO length",
+    0x06040043: "general parameter incompatibility",
+    0x06040047: "general internal incompatibility in the device",
+    0x06060000: "access failed due to a hardware error",
+    0x06070010: "data type does not match, length of service parameter does not match",
+    0x06070012: "data type does not match, length of service parameter too high",
+    0x06070013: "data type does not match, length of service parameter too low",
+    0x06090011: "sub-index does not exist",
+    0x06090030: "value range of parameter exceeded",
+    0x06090031: "value of parameter written too high",
+    0x06090032: "value of parameter written too low",
+    0x06090036: "maximum value is less than minimum value",
+    0x060A0023: "resource not available",
+    0x08000000: "general error",
+    0x08000020: "data cannot be transferred or stored to the application",
+    0x08000021: "data cannot be transferred or stored to the application because of local control",
+    0x08000022: "data cannot be transferred or stored to the application because of the present device state",
+    0x08000023: "object dictionary dynamic generation fails or no object dictionary is present",
+    0x08000024: "no data available",
+}
+
+
+def sdo_abort_text(code: int) -> str:
+    """The name of an SDO abort code (a text naming it as unknown when it is not in CiA 301)."""
+    return SDO_ABORTS.get(code, f"unknown SDO abort code 0x{code:08X}")
+
+
+def pdo_entry(index: int, subindex: int, bits: int) -> int:
+    """A PDO mapping entry ``index << 16 | subindex << 8 | bits`` (devices.md 3.1)."""
+    if not (0 <= index <= 0xFFFF and 0 <= subindex <= 0xFF and 0 < bits <= 64):
+        raise ValueError(f"PDO entry 0x{index:X}:{subindex:X} {bits} bits: expected u16 index, u8 subindex, 1..64 bits")
+    return index << 16 | subindex << 8 | bits
+
+
+def decode_pdo_entry(entry: int) -> tuple[int, int, int]:
+    """(index, subindex, bits) of a PDO mapping entry."""
+    return entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF
+
+
+#: the PDO layout this driver configures: (PDO number, ((index, subindex, bits), ...)). Each <= 8 bytes.
+RPDO_LAYOUT: Final = (
+    (1, ((p402.OBJ_CONTROLWORD, 0, 16), (p402.OBJ_MODES_OF_OPERATION, 0, 8), (p402.OBJ_TARGET_TORQUE, 0, 16))),
+    (2, ((p402.OBJ_TARGET_POSITION, 0, 32),)),
+)
+TPDO_LAYOUT: Final = (
+    (1, ((p402.OBJ_STATUSWORD, 0, 16), (p402.OBJ_MODES_OF_OPERATION_DISPLAY, 0, 8), (OBJ_TORQUE_ACTUAL, 0, 16))),
+    (2, ((p402.OBJ_POSITION_ACTUAL, 0, 32), (p402.OBJ_VELOCITY_ACTUAL, 0, 32))),
+)
