@@ -10,6 +10,7 @@
     hil cmd RIG VERB [ARGS]... [--connect EP]... [--token T]
     hil watch RIG [--connect EP]... [--duration S]
     hil recover FILE [--out PATH]
+    hil probe URL [--samples N]
     hil perf loop [--rates 500,1000] [--seconds S] [--json FILE] [--rig RIG.toml]
     hil perf controllers [--json FILE]
 
@@ -96,6 +97,10 @@ def _parser() -> argparse.ArgumentParser:
 
     add_cmd_parser(sub)
 
+    pr = sub.add_parser("probe", help="open one device by URL (hardware or sim://<kind>), print its identity and readings")
+    pr.add_argument("url", help="e.g. sim://jr3, serial:///dev/ttyUSB0?baudrate=460800, can://socketcan/can0?node=2")
+    pr.add_argument("--samples", type=int, default=3, help="readings to print (default 3)")
+
     rc = sub.add_parser("recover", help="turn a recording cut off by a kill or power loss into a finished file")
     rc.add_argument("file")
     rc.add_argument("--out", default=None, metavar="PATH", help="output (default FILE's stem + .recovered.mcap)")
@@ -158,6 +163,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             from hil.cmd_client import run_cmd
 
             return run_cmd(args)
+        if args.cmd == "probe":
+            from hil.probe import probe
+
+            return probe(args.url, samples=max(1, args.samples), out=sys.stdout, err=sys.stderr)
         if args.cmd == "recover":
             from hil.recover import recover_cli
 
