@@ -137,18 +137,14 @@ def run_info(cfg: RigConfig, lockstep: bool) -> dict[str, Any]:
         text = Path(cfg.path).read_text()
     except OSError:
         text = None
-    versions = {"python": platform.python_version()}
-    for mod in ("numpy", "zenoh", "mcap"):
-        try:
-            versions[mod] = __import__(mod).__version__
-        except Exception:  # noqa: BLE001 - a version is information only
-            versions[mod] = "unknown"
-    try:
-        from importlib.metadata import version
+    from importlib.metadata import PackageNotFoundError, version
 
-        versions["force-hil"] = version("force-hil")
-    except Exception:  # noqa: BLE001
-        versions["force-hil"] = "unknown"
+    versions = {"python": platform.python_version()}
+    for dist in ("force-hil", "numpy", "eclipse-zenoh", "mcap", "python-can", "canopen"):
+        try:  # the installed distributions' versions (zenoh's module has no __version__)
+            versions[dist] = version(dist)
+        except PackageNotFoundError:
+            versions[dist] = "not installed"
     return {"rig": cfg.name, "config_path": cfg.path, "config": text, "rate_hz": cfg.rate_hz,
             "controller": cfg.controller, "lockstep": lockstep, "versions": versions,
             "devices": {"ft": cfg.ft.url, "axis": cfg.axis.url}, "control_pid": os.getpid()}
