@@ -32,7 +32,7 @@ from drivers.errors import DeviceError
 from hil.clock import RealtimeClock, VirtualClock
 from hil.config import RigConfig, check_record_dir
 from hil.errors import ConfigError
-from hil.loop import MODE_NAMES, ControlLoop, LoopResult
+from hil.loop import MODE_NAMES, ControlLoop
 from hil.commands import COMMAND_RING_CAPACITY, COMMAND_SLOT_SIZE
 from hil.rig import Rig
 from hil.ring import MSG_EVENT, MessageRing, SampleRing
@@ -230,7 +230,7 @@ class _Run:
         return said == "ready"
 
     def run(self) -> int:
-        cfg, out = self.cfg, self.out
+        cfg = self.cfg
         stopper = _StopSignals()
         granted: dict[str, str] = {}
         rig: Rig | None = None

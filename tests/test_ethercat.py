@@ -180,7 +180,7 @@ def test_bring_up_refuses_a_drive_in_fault_naming_the_code(rig: Any) -> None:
     twin.sim_inject_fault(0x4310)
     for _ in range(3):
         wait()
-    with pytest.raises(DriveFaultError, match=r"at bring-up: not reset .*--reset-faults.*0x4310: drive over-temperature"):
+    with pytest.raises(DriveFaultError, match=r"not reset \(clear the cause.*--reset-faults.*0x4310: drive over-temperature"):
         driver.bring_up(wait)
     assert not [s for s in wait.history if s.controlword & 0x80]  # no fault reset was sent
     assert twin.sim_state.cia402_state is State.FAULT and twin.sim_state.error_code == 0x4310

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 from drivers.cia402 import protocol as p402
+from drivers.cia402.walk import walk_to
 from drivers.errors import DeviceError, DeviceStateError, DeviceTimeoutError, DriveFaultError, ProtocolError, TransportError
 from drivers.ethercat import protocol as ecat
 
@@ -28,8 +29,7 @@ RECEIVE_TIMEOUT_US = 2000  # pysoem's default for receive_processdata
 AL_STATE_TIMEOUT_S = 1.0  # state_check for SAFE-OP / INIT
 OP_TIMEOUT_CYCLES = 1000  # SAFE-OP -> OP while cycling process data
 OP_TIMEOUT_S = 2.0
-CIA402_STEP_TIMEOUT_CYCLES = 500  # one CiA 402 transition (canopen allows 0.4-0.8 s)
-CIA402_STEP_TIMEOUT_S = 0.8
+CIA402_STEP_TIMEOUT_CYCLES = 500  # one CiA 402 transition (canopen allows 0.4-0.8 s): counted in cycles
 FAULT_RESET_ATTEMPTS = 3
 INSTALL_HINT = "pip install force-hil[ethercat]"
 
@@ -293,38 +293,35 @@ class CspAxisDriver:
         )
 
     def _walk(self, wait_cycle: Callable[[], None], counts: int) -> int:
-        wkc, statusword, counts = self._exchange(p402.CW_DISABLE_VOLTAGE, counts, wait_cycle)
-        state = self._check_cycle(wkc, statusword)
-        resets = 0
-        step_cycles, step_started = 0, time.monotonic()
-        while state is not p402.State.OPERATION_ENABLED:
-            controlword = p402.next_command(state, p402.State.OPERATION_ENABLED, self._last_cw)
-            if controlword == p402.CW_FAULT_RESET:
-                if not self._reset_faults:
-                    raise self._fault_error(state, statusword, "at bring-up: not reset (clear the cause, then "
-                                            "start with --reset-faults to reset it)")
-                resets += 1
-                err = self._fault_error(state, statusword, f"at bring-up: reset {resets}")
-                self.fault_resets.append(f"{err}")
-                self._fault_code = None  # the next fault (if any) reads 0x603F afresh
-                if resets > FAULT_RESET_ATTEMPTS:
-                    raise self._fault_error(state, statusword, f"after {FAULT_RESET_ATTEMPTS} fault resets")
-            wkc, statusword, counts = self._exchange(controlword, counts, wait_cycle)
-            new_state = self._check_cycle(wkc, statusword)
-            if new_state is not state:
-                state, step_cycles, step_started = new_state, 0, time.monotonic()
-                continue
-            step_cycles += 1
-            elapsed = time.monotonic() - step_started
-            if step_cycles >= CIA402_STEP_TIMEOUT_CYCLES or elapsed > CIA402_STEP_TIMEOUT_S:
-                raise DeviceTimeoutError(
-                    f"CiA 402 state {state.value} for {step_cycles} cycles ({elapsed:.3f} s), expected "
-                    f"{p402.State.OPERATION_ENABLED.value}",
-                    device=self._device,
-                )
+        # the walk is drivers/cia402/walk.py's (written once for every bus); here one exchange is
+        # one process-data frame, holding target = actual so enabling never moves the axis
+        held = [counts]
+
+        def exchange(controlword: int) -> int:
+            wkc, statusword, held[0] = self._exchange(controlword, held[0], wait_cycle)
+            if wkc != self._expected_wkc:
+                raise self._wkc_error(wkc)
+            return statusword
+
+        try:
+            result = walk_to(p402.State.OPERATION_ENABLED, exchange, max_cycles=CIA402_STEP_TIMEOUT_CYCLES,
+                             reset_faults=self._reset_faults, device=self._device, last_controlword=self._last_cw,
+                             fault_code=self._error_code, max_resets=FAULT_RESET_ATTEMPTS)
+        except DriveFaultError as err:
+            self.fault = err
+            raise
+        self.fault_resets.extend(result.resets)
         self._fault_code = None
         self.fault = None  # a fault reset on request is history (kept in fault_resets), not a fault
-        return counts
+        return held[0]
+
+    def _error_code(self) -> int | None:
+        """0x603F by SDO, or None when it cannot be read (diagnosis only)."""
+        try:
+            return p402.unpack_object(p402.OBJ_ERROR_CODE, self._sdo_read(p402.OBJ_ERROR_CODE))
+        except (DeviceError, ValueError) as err:
+            log.warning("%s: cannot read error code 0x603F: %s", self._device, err)
+            return None
 
     # ----- per tick -----
 
