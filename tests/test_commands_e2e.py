@@ -10,38 +10,25 @@ import io
 import json
 import os
 import signal
-import socket
-import subprocess
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
-from rigutil import ROOT, free_port, mcap_finished, read_mcap
+from rigutil import free_port, mcap_finished, read_mcap
 from hil.cmd_client import info
-from test_processes import Daemon
+from test_processes import Daemon, rig_file, start_daemon
 
 CMD_TIMEOUT_S = 10.0
 
 
 class ZenohDaemon(Daemon):
-    """The daemon of test_processes on a rig file of its own, with telemetry on a free port."""
+    """The daemon of test_processes with telemetry on a free loopback port."""
 
-    def __init__(self, tmp_path: Path, rig: Path) -> None:  # noqa: D107 - replaces Daemon's start
+    def __init__(self, tmp_path: Path, rig: Path, *args: str, telemetry: tuple[str, ...] = ()) -> None:  # noqa: ARG002
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
-        self.token_dir = tmp_path / "tokens"
-        self.record = tmp_path / "run.mcap"
-        self.sock_path = str(tmp_path / "notify.sock")
-        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        self.sock.bind(self.sock_path)
-        env = dict(os.environ, PYTHONPATH=str(ROOT), NOTIFY_SOCKET=self.sock_path, HIL_TOKEN_DIR=str(self.token_dir))
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "hil.cli", "run", str(rig), "--listen", self.endpoint, "--record", str(self.record)],
-            cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-            start_new_session=True)
-        self.stderr = ""
+        super().__init__(tmp_path, rig, *args, telemetry=("--listen", self.endpoint))
 
     def cmd(self, *words: str, token_dir: Path | None = None, token: str | None = None) -> Result:
         """`hil cmd default WORDS...` in this process: a python start per command (zenoh's import
@@ -78,16 +65,8 @@ def zdaemon(tmp_path: Path):
     made: list[Daemon] = []
 
     def start(*replace: tuple[str, str]) -> ZenohDaemon:
-        text = (ROOT / "deploy/rigs/default.toml").read_text()
-        for old, new in replace:
-            assert old in text
-            text = text.replace(old, new)
-        rig = tmp_path / "rig.toml"
-        rig.write_text(text)
-        d = ZenohDaemon(tmp_path, rig)
-        made.append(d)
-        d.wait_for("STATUS=default: contact")
-        return d
+        return start_daemon(made, tmp_path, rig_file(tmp_path, *replace), until="STATUS=default: contact",
+                            cls=ZenohDaemon)
 
     yield start
     for d in made:

@@ -58,33 +58,73 @@ def _wait_gone(pid: int, timeout_s: float) -> bool:
     return False
 
 
-class Daemon:
-    """`hil run` in real time on the default rig, with a notify socket to know when it runs."""
+#: the timing limits of the rig these tests run: they are about signals and processes, not the
+#: host's timing, so a shared CI host's hiccups (the world process a few tens of ms late) must not
+#: end a run before the test acts; the drive's own 100 ms watchdog still holds
+HOST_TOLERANT = (("stale_after_s = 0.05 ", "stale_after_s = 0.09 "), ("max_miss_rate = 0.3 ", "max_miss_rate = 1.0 "))
+#: what a fault caused by the host says (hil/run.py's attribution); only such a fault is retried
+BLAMES_THE_HOST = ("the machine, not the controller, was late", "the control loop stalled", "missed")
+START_ATTEMPTS = 3
 
-    def __init__(self, tmp_path: Path, *args: str) -> None:
+
+def rig_file(tmp_path: Path, *replace: tuple[str, str]) -> Path:
+    """The default rig with HOST_TOLERANT timing and ``replace`` applied, written to tmp_path."""
+    text = (ROOT / "deploy/rigs/default.toml").read_text()
+    for old, new in HOST_TOLERANT + replace:
+        assert old in text, old
+        text = text.replace(old, new)
+    path = tmp_path / "rig.toml"
+    path.write_text(text)
+    return path
+
+
+class StartFault(AssertionError):
+    """The daemon ended before the test could act."""
+
+    def __init__(self, what: str, status: int | None, stderr: str) -> None:
+        super().__init__(f"{what}; exit {status}: {stderr[-800:]}")
+        self.stderr = stderr
+
+
+class Daemon:
+    """`hil run` in real time on a rig file, with a notify socket to know when it runs."""
+
+    def __init__(self, tmp_path: Path, rig: Path, *args: str, telemetry: tuple[str, ...] = ("--no-telemetry",)) -> None:
         self.record = tmp_path / "run.mcap"
+        if self.record.exists():  # a retried start: the earlier attempt's recording is not this one
+            self.record.rename(tmp_path / f"run-{time.monotonic_ns()}.mcap")
         self.sock_path = str(tmp_path / "notify.sock")
+        if os.path.exists(self.sock_path):
+            os.unlink(self.sock_path)
         self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
         self.sock.bind(self.sock_path)
+        self.token_dir = tmp_path / "tokens"
         env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
-                   NOTIFY_SOCKET=self.sock_path, HIL_TOKEN_DIR=str(tmp_path / "tokens"))
+                   NOTIFY_SOCKET=self.sock_path, HIL_TOKEN_DIR=str(self.token_dir))
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "hil.cli", "run", str(ROOT / "deploy/rigs/default.toml"), "--no-telemetry",
-             "--record", str(self.record), *args],
+            [sys.executable, "-m", "hil.cli", "run", str(rig), *telemetry, "--record", str(self.record), *args],
             cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
             start_new_session=True)
         self.stderr = ""
 
     def wait_for(self, text: str) -> None:
-        """Until a notify message holds ``text`` (READY=1; STATUS=default: contact (...) ...)."""
-        self.sock.settimeout(START_TIMEOUT_S)
-        while True:
+        """Until a notify message holds ``text`` (READY=1; STATUS=default: contact (...) ...).
+
+        Raises:
+            StartFault: the daemon ended first, or nothing came within START_TIMEOUT_S.
+        """
+        self.sock.settimeout(0.5)  # bounded slices, to notice a daemon that ended meanwhile
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while time.monotonic() < deadline:
             try:
-                msg = self.sock.recv(4096).decode()
+                if text in self.sock.recv(4096).decode():
+                    return
             except socket.timeout:
-                raise AssertionError(f"no {text!r} within {START_TIMEOUT_S} s; exit {self.proc.poll()}") from None
-            if text in msg:
-                return
+                pass
+            if self.proc.poll() is not None:
+                _, err = self.proc.communicate()
+                raise StartFault(f"the daemon ended before {text!r}", self.proc.returncode, err)
+        raise StartFault(f"no {text!r} within {START_TIMEOUT_S} s", self.proc.poll(), "")
 
     def wait_ready(self) -> None:
         self.wait_for("READY=1")
@@ -113,15 +153,29 @@ class Daemon:
         self.sock.close()
 
 
+def start_daemon(made: list, tmp_path: Path, rig: Path, *args: str, until: str = "READY=1",
+                 telemetry: tuple[str, ...] = ("--no-telemetry",), cls: type = None) -> "Daemon":
+    """Start a daemon and wait for ``until``; a start ended by a fault that blames the host is
+    tried again (at most START_ATTEMPTS), any other early end fails the test."""
+    for attempt in range(START_ATTEMPTS):
+        d = (cls or Daemon)(tmp_path, rig, *args, telemetry=telemetry)
+        made.append(d)
+        try:
+            d.wait_for(until)
+            return d
+        except StartFault as fault:
+            d.close()
+            if attempt + 1 == START_ATTEMPTS or not any(b in fault.stderr for b in BLAMES_THE_HOST):
+                raise
+    raise AssertionError("unreachable")
+
+
 @pytest.fixture
 def daemon(tmp_path: Path):
     made: list[Daemon] = []
 
-    def start(*args: str) -> Daemon:
-        d = Daemon(tmp_path, *args)
-        made.append(d)
-        d.wait_ready()
-        return d
+    def start(*args: str, until: str = "READY=1") -> Daemon:
+        return start_daemon(made, tmp_path, rig_file(tmp_path), *args, until=until)
 
     yield start
     for d in made:
@@ -142,8 +196,7 @@ def test_children_name_themselves(daemon) -> None:
 
 @pytest.mark.parametrize("sig", [signal.SIGHUP, signal.SIGTSTP, signal.SIGQUIT])
 def test_terminal_signals_are_a_safe_stop(daemon, sig: int) -> None:
-    d = daemon()
-    d.wait_for("STATUS=default: contact")
+    d = daemon(until="STATUS=default: contact")
     os.killpg(d.proc.pid, sig)  # as a terminal sends it: to the whole process group
     time.sleep(0.2)
     assert _state(d.proc.pid) != "T"  # Ctrl-Z did not freeze the loop

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from rigutil import ROOT, free_port, mcap_finished, read_mcap
+from test_processes import rig_file
 
 START_TIMEOUT_S = 60.0
 EVENT_TIMEOUT_S = 60.0
@@ -100,7 +101,7 @@ def test_realtime_run_publishes_over_zenoh_and_a_stop_signal_is_a_safe_stop(tmp_
     record = tmp_path / "rt.mcap"
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     proc = subprocess.Popen(
-        [sys.executable, "-m", "hil.cli", "run", str(ROOT / "deploy/rigs/default.toml"), "--listen", endpoint,
+        [sys.executable, "-m", "hil.cli", "run", str(rig_file(tmp_path)), "--listen", endpoint,
          "--record", str(record)],
         cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
     )
