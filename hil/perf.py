@@ -58,6 +58,11 @@ def rig_loop(rig_path: str, rate_hz: float, seconds: float) -> dict[str, Any]:
 
     cfg = load_config(rig_path)
     cfg = dataclasses.replace(cfg, rate_hz=rate_hz)
+    # the benchmark measures missed deadlines, it must not stop at them: the loop's own timing
+    # watchdogs are opened up to just under the drive's (whose 100 ms watchdog still holds)
+    cfg = dataclasses.replace(cfg, safety=dataclasses.replace(cfg.safety, max_miss_rate=1.0,
+                                                              max_stall_s=max(cfg.safety.max_stall_s, 0.09)),
+                              ft=dataclasses.replace(cfg.ft, stale_after_s=max(cfg.ft.stale_after_s, 0.09)))
     tel = dataclasses.replace(cfg.telemetry, listen=(f"tcp/127.0.0.1:{_free_tcp_port()}",), connect=())
     cfg = dataclasses.replace(cfg, telemetry=tel)
     report: dict[str, Any] = {}
