@@ -315,14 +315,13 @@ class CspSlaveTwin:
             controlword, self._target_counts = ecat.unpack_outputs(self._rx_buffer)
             command = p402.decode_controlword(controlword, self._controlword)
             self._controlword = controlword
-        fresh = self._new_outputs
         self._new_outputs = False
         self._t_s = t_s
         self._step_state_machine(command, applied)
         self._follows = False
         self._limited = False
         if self._state is p402.State.OPERATION_ENABLED and self._mode() == p402.CSP:
-            demand_m = self._limit_demand(t_s, fresh) / self._counts_per_m
+            demand_m = self._limit_demand(t_s) / self._counts_per_m
             window_m = int(self._od[(p402.OBJ_FOLLOWING_ERROR_WINDOW, 0)].value) / self._counts_per_m
             if abs(demand_m - self.position_actual_m) > window_m:
                 self._fault(_FAULT_FOLLOWING_ERROR)
@@ -336,11 +335,18 @@ class CspSlaveTwin:
         if self._al_state in (ecat.SAFEOP_STATE, ecat.OP_STATE):
             self._inputs = ecat.pack_inputs(self._statusword(), self._actual_counts())
 
-    def _limit_demand(self, t_s: float, fresh: bool) -> int:
-        """The target as the drive lets it through: inside 0x607D, and moving from the previous
-        demand at most 0x6080 counts/s over the time since the previous new target (the
-        interpolation period the master gives by how often it sends). Sets internal limit (bit 11)
-        while it clamps, as drives do."""
+    def _limit_demand(self, t_s: float) -> int:
+        """The target as the drive lets it through.
+
+        Position (0x607D): a target outside the software limits is clamped to them and sets
+        internal limit (bit 11), as drives do. Speed (0x6080): the demand moves toward the target at
+        most 0x6080 counts/s per SYNC0 cycle, a drive's profile generator limiting velocity, without
+        bit 11. Decided so because the speed a drive sees depends on when the master's frames
+        arrive: a simulated world that stalls and catches up (or a master without distributed
+        clocks) delivers several setpoints in one cycle, a jump no runaway made; limiting the
+        demand keeps the drive within 0x6080 either way, and the following error (0x6065) still
+        trips if the command runs away for real.
+        """
         target = self._target_counts
         lo = int(self._od[(p402.OBJ_SOFTWARE_POSITION_LIMIT, 1)].value)
         hi = int(self._od[(p402.OBJ_SOFTWARE_POSITION_LIMIT, 2)].value)
@@ -348,14 +354,11 @@ class CspSlaveTwin:
             target, self._limited = min(max(target, lo), hi), True
         vmax = int(self._od[(p402.OBJ_MAX_MOTOR_SPEED, 0)].value)
         prev, t_prev = self._prev_demand
-        if fresh or prev is None:
-            if vmax > 0 and prev is not None and target != prev:
-                step = vmax * max(t_s - t_prev, 1e-4)
-                if abs(target - prev) > step:
-                    target, self._limited = round(prev + math.copysign(step, target - prev)), True
-            self._prev_demand = (target, t_s)
-        elif prev is not None:
-            target = prev  # no new outputs: hold the last demand the limits let through
+        if vmax > 0 and prev is not None and target != prev:
+            step = vmax * max(t_s - t_prev, 1e-4)
+            if abs(target - prev) > step:
+                target = round(prev + math.copysign(step, target - prev))
+        self._prev_demand = (target, t_s)
         return target
 
     def _step_state_machine(self, command: p402.Command | None, applied: bool) -> None:

@@ -14,6 +14,7 @@ from typing import Any
 
 import struct
 
+import numpy as np
 import pytest
 
 from drivers.cia402 import protocol as p402
@@ -647,8 +648,13 @@ def test_the_drive_speed_limit_clamps_a_jump() -> None:
         tick(driver, wait)
         tick(driver, wait, START_M + 0.001)  # 1 mm in one 1 ms cycle: 1 m/s asked, 0.01 m/s allowed
         assert twin.position_demand_m == pytest.approx(START_M + 1e-5, abs=2e-7)
-        assert driver.read().statusword & 0x0800
-        driver.write(START_M + 0.001)
-        wait()
+        # the demand then goes on toward the target at 0.01 m/s, one cycle at a time: a profile
+        # generator limiting velocity (no bit 11: see the twin's _limit_demand)
+        steps = []
+        for _ in range(5):
+            sample = tick(driver, wait, START_M + 0.001)
+            steps.append(twin.position_demand_m)
+        assert np.allclose(np.diff(steps), 1e-5, atol=2e-7)
+        assert not sample.statusword & 0x0800
     finally:
         driver.disable(wait)
