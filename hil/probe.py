@@ -50,7 +50,9 @@ def _fmt(values: dict[str, float]) -> str:
 
 @contextmanager
 def _jr3(url: str) -> Iterator[tuple[str, Callable[[], str], Callable[[], None]]]:
-    from drivers.jr3.driver import Jr3Driver, Jr3ShmTransport
+    import os
+
+    from drivers.registry import load
 
     twin = None
     t = [0.0]
@@ -58,9 +60,8 @@ def _jr3(url: str) -> Iterator[tuple[str, Callable[[], str], Callable[[], None]]
         from sim_devices.jr3_twin import Jr3Twin
 
         twin = Jr3Twin(seed=0)
-        driver = Jr3Driver("probe", Jr3ShmTransport(twin.path))
-    else:
-        driver = Jr3Driver.from_url("probe", url)
+        url = f"jr3://shm/{os.path.basename(twin.path)}"  # the twin's map, opened as any JR3 map is
+    driver: Any = load("jr3").from_url("probe", url)  # type: ignore[attr-defined]
 
     def cycle() -> None:
         t[0] += PERIOD_S
@@ -131,8 +132,9 @@ def _kwr75(url: str) -> Iterator[tuple[str, Callable[[], str], Callable[[], None
 
 @contextmanager
 def _cia402(url: str) -> Iterator[tuple[str, Callable[[], str], Callable[[], None]]]:
-    from drivers.canopen402.driver import Cia402CanDriver
+    from drivers.registry import load
 
+    kind: Any = load("cia402")
     twin = bus = None
     t = [0.0]
     if url.startswith("sim://"):
@@ -143,10 +145,10 @@ def _cia402(url: str) -> Iterator[tuple[str, Callable[[], str], Callable[[], Non
         channel = f"probe-{uuid.uuid4().hex}"
         bus = can.Bus(interface="virtual", channel=channel)
         twin = Cia402CanTwin(bus)
-        settings = Cia402CanDriver.Settings(counts_per_m=twin.counts_per_m)
-        driver = Cia402CanDriver.from_url("probe", f"can://virtual/{channel}?node=2", settings)
+        settings = kind.Settings(counts_per_m=twin.counts_per_m)
+        driver = kind.from_url("probe", f"can://virtual/{channel}?node=2", settings)
     else:
-        driver = Cia402CanDriver.from_url("probe", url)
+        driver = kind.from_url("probe", url)
 
     def cycle() -> None:
         t[0] += PERIOD_S
