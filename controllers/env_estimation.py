@@ -14,6 +14,8 @@ DEAD_ZONE_N = 5e-6
 #: seed 003, Sec. VI-C (Fig. 4): initial guesses x̂_e^0 = 30 µm, k̂_e^0 = 100 N/m
 X_E0_M = 30e-6
 K_E0_N_PER_M = 100.0
+#: ``stiffness_estimate`` choices: the paper's experiment, and eqs. 12-18's assumption
+STIFFNESS_ESTIMATES = ("first_step", "continuous")
 
 
 class EnvEstimationController(Controller):
@@ -55,11 +57,35 @@ class EnvEstimationController(Controller):
       ``x̂_e``) and carries force noise through ``k̂_e``; differentiating it would throw the
       setpoint backwards at contact and pass that noise straight to the stage. The steady state
       (eqs. 6, 9, 12-18) does not depend on this choice.
-    * ``M_d, D_d, K_d`` are not given. Defaults 2e-3 kg, 1.0 N·s/m, 20 N/m: an overdamped
-      approach (0.37 mm/s at contact from 30 µm away, under the stage's 1 mm/s) and, on the
-      piezo plant of sim_devices.plants_piezo, step overshoots of 0.4 / 40 / 89 % on 72.5 / 469 /
-      976 N/m: stiffer surfaces overshoot more, the trend of Table I (20 / 25 / 65 %); the
-      paper's figures are not targeted.
+    * ``M_d, D_d, K_d`` are not given. Defaults 2e-3 kg, 3.5 N·s/m, 20 N/m. The damping decides
+      whether a contact survives a release to ``f_r = 0``: the loop is linear in contact, so a step
+      down undershoots by as much as a step up overshoots, and a step from 1 mN to 0 breaks a
+      contact whose pull-off is 116 µN (Fig. 5) once the overshoot passes 11.6 %. On the impedance
+      alone the force loop is ``M_d s² + D_d s + (K_d + k_e)``; ``D_d = 3.5`` makes it damped
+      (ζ = 1.24) at 1000 N/m, the stiff end of the paper's structures, and with the stage's own
+      300 Hz loop it measures 0 / 0.1 / 3.8 % overshoot on 72.5 / 469 / 976 N/m (the piezo plant
+      of sim_devices.plants_piezo). The old default ``D_d = 1`` (ζ = 0.35 at 1000 N/m) overshot
+      0 / 39 / 89 % and broke the contact at ``f_r = 0`` on 469 and 976 N/m: the cause was this
+      gain, not the plant (whose adhesion holds 116 µN). The price is a slower soft contact: the
+      first step's response time on 72.5 N/m grows from 26 to 111 ms (the loop's time constant
+      ``D_d / (K_d + k_e)``). The paper's Table I trend (overshoot rising with stiffness, 20 / 25 /
+      65 %) is not a target.
+    * Stiffness estimate, ``stiffness_estimate`` (Sec. VI-C against eqs. 12-18): the proof assumes
+      ``k̂_e`` keeps updating (``"continuous"``); the experiment estimates it during the first
+      reference step and "will then be used in the rest of the experiment" (``"first_step"``, the
+      default): ``k̂_e`` follows eq. 10 from location on and is frozen at the first change of
+      ``f_r`` after the first positive reference. The first step is meant to be a step, as in the
+      paper: a ramped first reference freezes at the ramp's second sample. Measured on the
+      microscale rig (deploy/rigs/seed003.toml, ``python -m hil.bench_micro``), both meet the
+      2 µN steady-state target on all three structures, hold the contact at ``f_r = 0`` and break
+      it with the negative reference; the continuous estimate tracks the later steps a little
+      closer (0.06 against 1.03 µN on 72.5 N/m, both well under the probe's ±4 µN noise), but at
+      ``f_r = 0`` eq. 10 keeps updating on forces of a few µN where eq. 19's relative error is
+      large, and ``k̂_e`` ends the run at 454 N/m on the 72.5 N/m structure and 1265 N/m on 976
+      (frozen: 73.0 and 983). An estimator 6x off is the worse estimator by the paper's own
+      measure (Sec. VI-B, stiffness within 5-11 %), and a stale ``k̂_e`` weakens a negative
+      reference's pull (eq. 9 residual; on the bare plant a -1.2 x pull-off reference then stalls
+      at -114 µN, tests/test_env_estimation.py). Hence the default.
     * The dead zone: detection uses compressive force only (an approach cannot produce
       tension); the ``contact`` signal is ``|f| > dead_zone_N`` (adhesive tension counts).
     * ``min_gap_m`` and the clamp ``[k_e_min, k_e_max]`` are additions: eq. 10 divides by a gap
@@ -110,7 +136,7 @@ class EnvEstimationController(Controller):
         dt_s: float = 1e-4,
         *,
         m_d_kg: float = 2e-3,
-        d_d_Ns_per_m: float = 1.0,
+        d_d_Ns_per_m: float = 3.5,
         k_d_N_per_m: float = 20.0,
         x_e0_m: float = X_E0_M,
         k_e0_N_per_m: float = K_E0_N_PER_M,
@@ -121,6 +147,7 @@ class EnvEstimationController(Controller):
         k_update_min_N: float = DEAD_ZONE_N,
         k_freeze_at_s: float = math.inf,
         probe_stiffness_N_per_m: float = math.inf,
+        stiffness_estimate: str = "first_step",
     ) -> None:
         """Validate and store the parameters.
 
@@ -141,6 +168,9 @@ class EnvEstimationController(Controller):
             k_freeze_at_s: run time from which ``k̂_e`` is held, s (``inf``: never).
             probe_stiffness_N_per_m: probe stiffness ``k_m`` for the end-effector position and
                 the deflection feed-forward, N/m (``inf``: the measured position is ``x``).
+            stiffness_estimate: ``"first_step"`` (the paper's procedure: frozen at the first change
+                of ``f_r`` after the first positive reference) or ``"continuous"`` (eq. 10 for the
+                whole run, down to ``k_update_min_N``); ``k_freeze_at_s`` freezes either earlier.
 
         Raises:
             ValueError: a parameter outside its range; the message names it and the range.
@@ -168,6 +198,10 @@ class EnvEstimationController(Controller):
         self.probe_stiffness_N_per_m = check_range(
             "probe_stiffness_N_per_m", probe_stiffness_N_per_m, 0.0, math.inf, lo_open=True
         )
+        if stiffness_estimate not in STIFFNESS_ESTIMATES:
+            raise ValueError(f"parameter stiffness_estimate = {stiffness_estimate!r}: expected one of "
+                             f"{', '.join(map(repr, STIFFNESS_ESTIMATES))}")
+        self.stiffness_estimate = stiffness_estimate
         self._inv_k_m = 0.0 if math.isinf(self.probe_stiffness_N_per_m) else 1.0 / self.probe_stiffness_N_per_m
         dt = self.dt_s
         # Implicit (backward-Euler) velocity update of eq. 5, pre-factored for a cheap step.
@@ -183,6 +217,7 @@ class EnvEstimationController(Controller):
         self._located = False
         self._contact = False
         self._frozen = self.k_freeze_at_s <= 0.0
+        self._first_fr = math.nan  # the first positive reference, once located (first_step)
 
     def reset(self, obs: Observation) -> None:
         """Forget the estimates and start with ``x_d`` at the current end-effector position."""
@@ -195,6 +230,7 @@ class EnvEstimationController(Controller):
             self._x_hat_e = x
         self._contact = abs(f) > self.dead_zone_N
         self._frozen = obs.t_s >= self.k_freeze_at_s
+        self._first_fr = math.nan
         self._x_r = self._x_hat_e + obs.fd_N / self._k_hat_e
         self._x_d = x
         self._v_d = 0.0
@@ -209,8 +245,16 @@ class EnvEstimationController(Controller):
         inv_k_m = self._inv_k_m
         x = obs.x_m - f * inv_k_m
         self._contact = f > dz or f < -dz
-        if not self._frozen and obs.t_s >= self.k_freeze_at_s:
-            self._frozen = True
+        if not self._frozen:
+            if obs.t_s >= self.k_freeze_at_s:
+                self._frozen = True
+            elif self._located and self.stiffness_estimate == "first_step":
+                first = self._first_fr
+                if first != first:  # NaN: the first positive reference has not come yet
+                    if f_r > 0.0:
+                        self._first_fr = f_r
+                elif f_r != first:
+                    self._frozen = True
         x_hat_e = self._x_hat_e
         if not self._located:
             if f > dz:

@@ -153,6 +153,20 @@ class Device(ABC):
         torque): the rig config checks an axis's binding against them. All of them by default."""
         return cls.command_interfaces
 
+    @classmethod
+    def min_period_s(cls, settings: Any) -> float:
+        """The shortest loop period this device keeps up with when it is commanded every tick, s
+        (a serial line's bytes per cycle); 0 when the transport is not the bound. The rig config
+        refuses a faster rate for the force axis's command device."""
+        return 0.0
+
+    @classmethod
+    def position_range_m(cls, settings: Any) -> tuple[float, float] | None:
+        """The positions this device can be commanded to with these settings, m (a stage's travel,
+        an analog output's span), or None where the kind cannot say. The rig config requires the
+        workspace inside it, so the supervisor's clamp refuses a command beyond it before it is sent."""
+        return None
+
     # -- opening -----------------------------------------------------------------------------------
     @classmethod
     def check_url(cls, url: str) -> None:

@@ -16,6 +16,8 @@ KINDS: dict[str, str] = {
     "jr3": "drivers.jr3.driver:Jr3Driver",
     "ethercat": "drivers.ethercat.device:CspDevice",
     "cia402": "drivers.canopen402.driver:Cia402CanDriver",
+    "piezojena": "drivers.piezojena.device:PiezoJenaDevice",
+    "daqmx": "drivers.daqmx.device:DaqmxDevice",
 }
 
 
@@ -52,12 +54,23 @@ def kind_for_url(url: str) -> str:
         if kind in KINDS:
             return kind
     else:
+        # several kinds share a scheme (serial://: the KWR75 and the piezo amplifiers): the first
+        # whose own URL parser accepts it, so serial:///dev/ttyUSB0?model=nv40 is the amplifier;
+        # when none does, the first with the scheme (its parser then says what is wrong)
+        first = None
         for kind in KINDS:
             try:
                 cls = load(kind)
             except ImportError:
                 continue
             if scheme in cls.url_schemes:
+                first = first or kind
+                try:
+                    cls.check_url(url)
+                except ValueError:
+                    continue
                 return kind
+        if first is not None:
+            return first
     forms = ", ".join(f"sim://{k}" for k in KINDS)
     raise KeyError(f"no device for {url!r}: expected {forms}, or a URL of a kind's own scheme")

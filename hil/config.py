@@ -19,6 +19,7 @@ from pathlib import Path
 from collections.abc import Sequence
 from typing import Any, Mapping
 
+from drivers import registry
 from hil.errors import ConfigError
 
 NAME_RE = _NAME_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
@@ -50,6 +51,8 @@ class SafetyConfig:
     stop_timeout_s: float = 5.0
     #: how far a measured position may lie outside [x_min_m, x_max_m] before it is a fault, m
     position_tolerance_m: float = 0.001
+    #: how far outside the workspace an axis may *start* (its sensor's noise at a travel's end), m
+    start_tolerance_m: float = 0.0
     #: the longest gap between two ticks before the loop calls itself stalled (a fault), s
     max_stall_s: float = 0.05
     #: the largest share of deadlines a second may miss before it is a fault
@@ -95,6 +98,9 @@ class RigConfig:
     scenario: Mapping[str, Any] = field(default_factory=dict)
     record_dir: str = "runs"
     spin_fraction: float = 0.5  # of the period the real-time clock spins before each deadline
+    #: what paces the loop in real time: "realtime" (the host's clock) or a device whose hardware
+    #: clock does (a DAQ's sample clock: ``Device.sample_clock_waiter``)
+    clock: str = "realtime"
     #: the rig file's TOML text and the ``--set`` overrides applied to it (what a rerun needs)
     source: str = ""
     overrides: tuple[str, ...] = ()
@@ -269,6 +275,30 @@ def _check_rates(path: str, cfg_period_s: float, devices: Mapping[str, DeviceCon
         if stale is not None and stale <= period_s:
             raise ConfigError(path, f"devices.{name}.stale_after_s", stale,
                               f"more than one period ({period_s:g} s): a healthy sensor would read as dead between ticks")
+    for name, d in devices.items():
+        per = getattr(d.settings, "period_s", None)
+        if per is not None and abs(per - period_s) > 1e-6 * period_s:
+            raise ConfigError(path, f"devices.{name}.period_s", per,
+                              f"the rig's period 1 / rig.rate_hz = {period_s:.9g} s (the driver counts its waits in periods)")
+        rate = getattr(d.settings, "sample_rate_hz", None)
+        if rate is not None and abs(rate * period_s - 1.0) > 1e-6:
+            raise ConfigError(path, f"devices.{name}.sample_rate_hz", rate,
+                              f"the rig's rate rig.rate_hz = {1.0 / period_s:g} Hz (one sample clock per tick)")
+    cmd = devices[force.command.device]
+    cls = registry.load(cmd.kind)
+    need = cls.min_period_s(cmd.settings)
+    if period_s < need * (1.0 - 1e-9):
+        raise ConfigError(path, "rig.rate_hz", 1.0 / period_s,
+                          f"at most {1.0 / need:g} Hz: one cycle of devices.{cmd.name} ({cmd.kind}) needs {need * 1e3:.3g} ms "
+                          f"of its line (the command and the position query with its reply)")
+    span = cls.position_range_m(cmd.settings)
+    if span is not None and force.command_kind == "position":
+        lo, hi = span
+        for key, v, ok in (("safety.x_min_m", safety.x_min_m, safety.x_min_m >= lo),
+                           ("safety.x_max_m", safety.x_max_m, safety.x_max_m <= hi)):
+            if not ok:
+                raise ConfigError(path, key, v, f"a workspace within what devices.{cmd.name} can reach, "
+                                                f"[{lo:g}, {hi:g}] m: a command beyond it is never sent")
     step = getattr(devices[force.command.device].settings, "max_step_m", None)
     if step is not None and force.command_kind == "position":
         for key, speed in (("safety.max_speed_m_per_s", safety.max_speed_m_per_s),
@@ -292,6 +322,7 @@ def parse_config(data: Mapping[str, Any], path: str = "<config>") -> RigConfig:
         raise ConfigError(path, "rig.name", name, "1-64 characters of letters, digits, '_' or '-' (it becomes a zenoh key and a file name)")
     rate_hz = rig.number("rate_hz", 500.0, *RATE_RANGE_HZ)
     spin_fraction = rig.number("spin_fraction", 0.5, 0.0, 0.9)
+    clock = rig.string("clock", "realtime")
     rig.done()
     period_s = 1.0 / rate_hz
 
@@ -313,6 +344,7 @@ def parse_config(data: Mapping[str, Any], path: str = "<config>") -> RigConfig:
         retract_speed_m_per_s=st.number("retract_speed_m_per_s", 0.01, 0.0, 1.0, lo_open=True),
         stop_timeout_s=st.number("stop_timeout_s", 5.0, 0.1, 600.0),
         position_tolerance_m=st.number("position_tolerance_m", 0.001, 0.0, 1.0),
+        start_tolerance_m=st.number("start_tolerance_m", 0.0, 0.0, 1.0e-3),
         max_stall_s=st.number("max_stall_s", 0.05, 0.0, 10.0, lo_open=True),
         max_miss_rate=st.number("max_miss_rate", 0.1, 0.0, 1.0),
         contact_loss_is_fault=st.boolean("contact_loss_is_fault", True),
@@ -320,6 +352,9 @@ def parse_config(data: Mapping[str, Any], path: str = "<config>") -> RigConfig:
         max_force_rate_N_per_s=st.number("max_force_rate_N_per_s", 1.0e4, 0.0, 1.0e9, lo_open=True),
         actions=_actions(st.table("actions")),
     )
+    if safety.start_tolerance_m > safety.position_tolerance_m:
+        raise ConfigError(path, "safety.start_tolerance_m", safety.start_tolerance_m,
+                          f"at most safety.position_tolerance_m = {safety.position_tolerance_m:g} m")
     if safety.x_min_m >= safety.x_max_m:
         raise ConfigError(path, "safety.x_max_m", safety.x_max_m, f"a value above safety.x_min_m = {safety.x_min_m}")
     for i, step in enumerate(task.force):
@@ -363,10 +398,24 @@ def parse_config(data: Mapping[str, Any], path: str = "<config>") -> RigConfig:
     top.done()
     cfg = RigConfig(path=path, name=name, rate_hz=rate_hz, devices=devices, force_axis=force, motion_axes=motion,
                     controller=chosen.name, controllers=choices, task=task, safety=safety, telemetry=telemetry,
-                    scenario=scenario, record_dir=record_dir, spin_fraction=spin_fraction)
+                    scenario=scenario, record_dir=record_dir, spin_fraction=spin_fraction, clock=clock)
+    _check_clock(cfg)
     if scenario:
         _check_scenario(cfg)
     return cfg
+
+
+def _check_clock(cfg: RigConfig) -> None:
+    """``rig.clock``: the host's clock, or a device of the rig that can pace the loop."""
+    if cfg.clock == "realtime":
+        return
+    if cfg.clock not in cfg.devices:
+        raise ConfigError(cfg.path, "rig.clock", cfg.clock,
+                          f"'realtime' or the name of a device of this rig whose clock paces the loop ({', '.join(cfg.devices)})")
+    d = cfg.devices[cfg.clock]
+    if not hasattr(registry.load(d.kind), "sample_clock_waiter"):
+        raise ConfigError(cfg.path, "rig.clock", cfg.clock,
+                          f"'realtime' or a device with a hardware sample clock (device {cfg.clock} is a {d.kind}, which has none)")
 
 
 def _check_scenario(cfg: RigConfig) -> None:

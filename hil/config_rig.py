@@ -175,7 +175,8 @@ class TaskConfig:
     """Desired force profile and the contact logic around it."""
 
     force: tuple[ForceStep, ...] = (ForceStep(0.0, 10.0, 0.5),)
-    contact_threshold_N: float = 1.0  # contact made above it, lost below half of it
+    contact_threshold_N: float = 1.0  # contact made above it, lost below half of it ...
+    contact_lost_after_s: float = 0.0  # ... for this long (an adhesive contact held at fd = 0 reads ~0 N plus noise)
     allow_pull: bool = False
 
     @property
@@ -409,7 +410,7 @@ def read_task(path: str, t: Any) -> TaskConfig:
             raise ConfigError(path, t.key("fd_N"), fd, f"a force >= {lo:g} N{why}")
         force = (ForceStep(0.0, fd, t.number("ramp_s", 0.5, 0.0, 60.0)),)
     return TaskConfig(force=force, contact_threshold_N=t.number("contact_threshold_N", 1.0, 0.0, 1.0e4, lo_open=True),
-                      allow_pull=allow_pull)
+                      contact_lost_after_s=t.number("contact_lost_after_s", 0.0, 0.0, 60.0), allow_pull=allow_pull)
 
 
 def read_controllers(path: str, top: Any, dt_s: float, command_kind: str) -> tuple[ControllerChoice, dict[str, ControllerChoice]]:

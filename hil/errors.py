@@ -16,6 +16,10 @@ class ConfigError(HilError):
         self.expected = expected
         super().__init__(f"{path}: {key} = {value!r}: expected {expected}")
 
+    def __reduce__(self) -> tuple[type, tuple[str, str, object, str]]:
+        # picklable: a worker process's config error reaches its parent as itself
+        return (type(self), (self.path, self.key, self.value, self.expected))
+
 
 class LoopError(HilError):
     """The control loop cannot run or was stopped by a fault."""

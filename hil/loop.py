@@ -110,6 +110,7 @@ class ControlLoop:
         self._readings: dict[str, Any] = {}
         self._f = 0.0
         self._contact = False
+        self._below_since = NAN  # when the force last fell below half the contact threshold, s
         self._x_home = NAN
         self._x_contact = NAN
         self._x_cmd = NAN  # the position commanded or held (a torque axis: its hold target, or x)
@@ -415,12 +416,12 @@ class ControlLoop:
             offset, std = self.cond.offset_N, self.cond.spread_N
             key = "axes.force"
             if abs(offset) > fa.tare_max_N:
-                self._enter_fault(t, f"tare refused: the sensor read {offset:.3f} N along the force axis while being zeroed, "
+                self._enter_fault(t, f"tare refused: the sensor read {offset:.4g} N along the force axis while being zeroed, "
                                      f"more than {key}.tare_max_N = {fa.tare_max_N:g} N (the tool touches something or "
                                      f"carries a load: zeroing would hide that force)", self.axis.sensor, "limit", retract=False)
                 return
             if std > fa.tare_max_std_N:
-                self._enter_fault(t, f"tare refused: the force along the axis varied by {std:.3f} N (standard deviation) while "
+                self._enter_fault(t, f"tare refused: the force along the axis varied by {std:.4g} N (standard deviation) while "
                                      f"being zeroed, more than {key}.tare_max_std_N = {fa.tare_max_std_N:g} N (the signal "
                                      f"was not settled)", self.axis.sensor, "limit", retract=False)
                 return
@@ -478,6 +479,8 @@ class ControlLoop:
 
     def _update_contact(self, t: float, f: float, x: float) -> None:
         thr = self.cfg.task.contact_threshold_N
+        if f >= 0.5 * thr:
+            self._below_since = NAN
         if not self._contact and f > thr:
             self._contact = True
             if self._x_contact != self._x_contact:
@@ -486,12 +489,16 @@ class ControlLoop:
             if self.mode == APPROACH:
                 self._set_mode(t, CONTACT, "contact made")
         elif self._contact and f < 0.5 * thr:
+            if self._below_since != self._below_since:  # NaN: the force has just dropped
+                self._below_since = t
+            if t - self._below_since < self.cfg.task.contact_lost_after_s - 1e-9:
+                return
             self._contact = False
             self._event(t, "contact_lost", f=f, x=x)
             # in contact mode the task expects contact: losing it is a fault, not a planned pen-up
             # or pull-off (those happen in the safe stop's ramp-down, or in a task that plans them)
             if self.mode == CONTACT and self.cfg.safety.contact_loss_is_fault:
-                self._enter_fault(t, f"contact lost while tracking fd = {self._fd:.3f} N (f = {f:.3f} N, below half of "
+                self._enter_fault(t, f"contact lost while tracking fd = {self._fd:.4g} N (f = {f:.4g} N, below half of "
                                      f"task.contact_threshold_N = {thr:g} N)", "safety", "contact_lost")
 
     def _start_retract(self, t: float, why: str) -> None:

@@ -61,7 +61,7 @@ def _kind(url: str) -> str:
     from drivers.registry import kind_for_url
 
     parts = urllib.parse.urlsplit(url)
-    if parts.scheme == "sim" and (parts.path not in ("", "/") or parts.query):
+    if parts.scheme == "sim" and parts.path not in ("", "/"):
         raise UnknownUrl(f"no device for {url!r}: expected one of {', '.join(known_forms())}")
     try:
         return kind_for_url(url)
@@ -105,7 +105,7 @@ def _probe(url: str, kind: str, cls: Any, samples: int, out: TextIO) -> None:
     if url.startswith("sim://"):
         from sim_devices.twins import alone_settings, make_twin, step_alone
 
-        settings = alone_settings(kind, cls.Settings)
+        settings = _with_query(alone_settings(kind, cls.Settings), url)
         twin = make_twin("probe", kind, settings, {}, realtime=False, seed=0)
         endpoint: Any = twin.endpoint
     else:
@@ -133,6 +133,43 @@ def _probe(url: str, kind: str, cls: Any, samples: int, out: TextIO) -> None:
             dev.close()
         if twin is not None:
             twin.close()
+
+
+def _with_query(settings: Any, url: str) -> Any:
+    """``sim://<kind>?key=value&...``: the twin's driver settings with those keys set (a piezo
+    amplifier's ``model``, say), each converted to its field's type and checked by the kind.
+
+    Raises:
+        ValueError: a key that is no setting of the kind, or a value its field cannot take.
+    """
+    import dataclasses
+
+    query = urllib.parse.parse_qs(urllib.parse.urlsplit(url).query, keep_blank_values=True)
+    if not query:
+        return settings
+    fields = {f.name: f for f in dataclasses.fields(settings)}
+    changes: dict[str, Any] = {}
+    for key, values in query.items():
+        if key not in fields:
+            raise ValueError(f"query key {key!r}: expected a setting of this kind ({', '.join(fields) or 'none'})")
+        text = values[-1]
+        default = getattr(settings, key)
+        try:
+            if isinstance(default, bool):
+                if text not in ("true", "false", "1", "0"):
+                    raise ValueError(text)
+                changes[key] = text in ("true", "1")
+            elif isinstance(default, (int, float)):
+                changes[key] = type(default)(text)
+            else:
+                changes[key] = text
+        except ValueError:
+            raise ValueError(f"query {key}={text!r}: expected a {type(default).__name__} like {default!r}") from None
+    out = dataclasses.replace(settings, **changes)  # __post_init__ checks what the ranges cannot say
+    from drivers.base import check_settings
+
+    check_settings(out)
+    return out
 
 
 def _reading(dev: Any, cycle: Any, t: list[float]) -> str:

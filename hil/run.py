@@ -321,7 +321,7 @@ class _Run:
 
     def _loop(self, rig: Rig, stopper: _StopSignals, granted: dict[str, str]) -> int:
         cfg = self.cfg
-        clock = VirtualClock(cfg.period_s) if self.lockstep else RealtimeClock(cfg.period_s, cfg.spin_fraction)
+        clock = _clock(cfg, rig, self.lockstep)
         after_tick = _lockstep_service(rig, self.sidecar, self._fired_events, self.progress) if self.lockstep else None
         health = None if self.proc is None else self._sidecar_health()
         loop = ControlLoop(cfg, self.ctrl, clock, rig.devices, self.samples, self.messages,
@@ -396,7 +396,7 @@ class _Run:
         if self.sidecar is not None:
             self.sidecar.close()
         proc = self.proc
-        if proc is None:
+        if proc is None or proc.pid is None:  # never started (its start raised): nothing to stop
             return
         try:
             self.stop_w.send("stop")  # a few bytes into a pipe: never blocks, even on a stopped child
@@ -451,6 +451,18 @@ def _mode_status(rig: str) -> Callable[[str, str], None] | None:
         sdnotify.status(f"{rig}: {mode} ({why})")
 
     return on_mode
+
+
+def _clock(cfg: RigConfig, rig: Rig, lockstep: bool) -> Any:
+    """The loop's clock: virtual in lockstep; in real time the host's, or the sample clock of the
+    device ``rig.clock`` names (ros2_control's blocking hardware pacing its loop)."""
+    if lockstep:
+        return VirtualClock(cfg.period_s)
+    if cfg.clock == "realtime":
+        return RealtimeClock(cfg.period_s, cfg.spin_fraction)
+    from hil.clock_device import DeviceClock
+
+    return DeviceClock(cfg.period_s, rig.devices[cfg.clock].sample_clock_waiter())
 
 
 def _fault_context(clock: Any, rig: Rig) -> Callable[[], str]:

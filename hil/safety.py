@@ -56,21 +56,30 @@ class Supervisor:
         """A reason to stop when the measured force leaves its limit, else None."""
         # both signs: with a wrong devices.ft.sign a growing real force reads as a growing pull
         if abs(f_N) > self.cfg.max_force_N or f_N != f_N:
-            return f"contact force {f_N:.3f} N beyond ±safety.max_force_N = {self.cfg.max_force_N:g} N"
+            return f"contact force {f_N:.4g} N beyond ±safety.max_force_N = {self.cfg.max_force_N:g} N"
         return None
 
     def position_fault(self, x_m: float) -> str | None:
         """A reason to stop when the measured position lies outside the workspace, else None."""
         if self._x_lo <= x_m <= self._x_hi:
             return None
-        return (f"measured position {x_m:.6f} m outside the workspace [safety.x_min_m, safety.x_max_m] = "
+        return (f"measured position {x_m:.6g} m outside the workspace [safety.x_min_m, safety.x_max_m] = "
                 f"[{self.cfg.x_min_m:g}, {self.cfg.x_max_m:g}] m (tolerance {self.cfg.position_tolerance_m:g} m)")
 
     def start_position_fault(self, x_m: float) -> str | None:
-        """A reason to refuse the start when the axis is outside its workspace, else None."""
-        if self.cfg.x_min_m <= x_m <= self.cfg.x_max_m:
+        """A reason to refuse the start when the axis is outside its workspace, else None.
+
+        Strict, unlike the running check: a start beyond the workspace but within
+        ``position_tolerance_m`` would have the clamp drive the axis in, and an axis outside its
+        workspace is never moved (the hostile rig of tests/test_safety_holes.py). Only
+        ``start_tolerance_m`` (default 0) is allowed: a stage resting at the end of its travel,
+        where the workspace ends too, reads a few nm beyond it in its sensor's noise (seed 003's
+        piezo at 0 µm, a 6 nm ADC step).
+        """
+        tol = self.cfg.start_tolerance_m
+        if self.cfg.x_min_m - tol <= x_m <= self.cfg.x_max_m + tol:
             return None
-        return (f"the axis starts at {x_m:.6f} m, outside the workspace [safety.x_min_m, safety.x_max_m] = "
+        return (f"the axis starts at {x_m:.6g} m, outside the workspace [safety.x_min_m, safety.x_max_m] = "
                 f"[{self.cfg.x_min_m:g}, {self.cfg.x_max_m:g}] m: jog it inside before starting (the runtime does not "
                 f"move an axis that is outside its workspace)")
 

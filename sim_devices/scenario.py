@@ -19,6 +19,8 @@ Plants (``plant = ...``, default ``"force_axis"``):
   ``start_gap_m`` (the surface's point under the tool at start lies this far ahead of the tool),
   ``surface``, ``stiffness_N_per_m``, ``damping_Ns_per_m``, ``noise_std_N``, ``ft_offset_N``,
   ``step_s`` (the world's step), ``twins``, ``faults``.
+* ``microscale`` (seed 003): a piezo stage carrying a compliant MEMS probe against a sticky
+  micro-surface, stepped at 100 µs; keys and devices in ``sim_devices.scenario_micro``.
 
 Decisions taken here:
 
@@ -37,7 +39,7 @@ from sim_devices.faults import FaultSpec, check_devices, make_fault, parse_fault
 from sim_devices.surfaces import surface_from_config
 from sim_devices.twins import TWIN_KINDS, check_twin_params, kind_class
 
-PLANTS = ("force_axis", "xy_table")
+PLANTS = ("force_axis", "xy_table", "microscale")
 #: the drive kinds each plant's force axis takes
 FORCE_DRIVE_KINDS = {"force_axis": ("ethercat",), "xy_table": ("cia402",)}
 
@@ -166,7 +168,7 @@ def _faults(fl: Any) -> list[FaultSpec]:
 
 
 def check_scenario(d: Mapping[str, Any], seed: int | None = None, faults: tuple[FaultSpec, ...] = (),
-                   binding: Binding | None = None) -> Scenario | XyScenario:
+                   binding: Binding | None = None) -> Any:
     """Validate a scenario table; ValueError messages read ``key = value: expected ...``.
 
     ``faults`` are added to the table's own (``hil run --fault``). With a ``binding`` the plant's
@@ -185,6 +187,8 @@ def check_scenario(d: Mapping[str, Any], seed: int | None = None, faults: tuple[
         kw["seed"] = s
     if seed is not None:
         kw["seed"] = seed
+    if plant == "microscale":
+        return _check_microscale(d, kw, injections, binding)
     if "surface" in d:
         surf = d.pop("surface")
         if not isinstance(surf, Mapping):
@@ -220,6 +224,23 @@ def check_scenario(d: Mapping[str, Any], seed: int | None = None, faults: tuple[
         _check_binding(plant, binding, kw, injections)
     cls = Scenario if plant == "force_axis" else XyScenario
     return cls(injections=tuple(injections), binding=binding, **kw)
+
+
+def _check_microscale(d: dict[str, Any], kw: dict[str, Any], injections: list[FaultSpec],
+                      binding: Binding | None) -> Any:
+    from sim_devices.scenario_micro import MicroScenario, check_micro, check_micro_binding
+
+    if "faults" in d:
+        injections.extend(_faults(d.pop("faults")))
+    kw = check_micro(d, kw)
+    if binding is not None:
+        kinds = binding.kinds
+        for name, kind in kinds.items():
+            if kind not in TWIN_KINDS:
+                raise ValueError(f"plant = 'microscale': expected devices with simulated twins; device {name} is a {kind}")
+        check_micro_binding(binding, kinds)
+        check_devices(tuple(injections), kinds)
+    return MicroScenario(injections=tuple(injections), binding=binding, **kw)
 
 
 def _check_binding(plant: str, b: Binding, kw: dict[str, Any], injections: list[FaultSpec]) -> None:

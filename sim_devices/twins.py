@@ -12,6 +12,8 @@ kwr75      an in-process byte pipe (pyserial API)       a pty, opened by its pat
 jr3        the twin's shared-memory map (jr3://shm/)    the same map, from the other process
 ethercat   ``SimMaster`` over a ``LocalWire``           ``SimMaster`` over a shared-memory wire
 cia402     python-can ``virtual`` channel (can://)      an SLCAN adapter on a pty (can://slcan/)
+piezojena  an in-process byte pipe (pyserial API)       a pty (serial://<pty>?model=...)
+daqmx      ``SimNidaqmx`` on the world's ``SimDaq``      ``SimNidaqmx`` on the board in shared memory
 =========  ==========================================  ===========================================
 
 Each kind's ``TwinKind`` (``sim_devices/kinds/<kind>.py``) says how its twin is made, fed by the
@@ -35,6 +37,8 @@ TWIN_KINDS: dict[str, str] = {
     "jr3": "sim_devices.kinds.jr3:Jr3Kind",
     "ethercat": "sim_devices.kinds.ethercat:EthercatKind",
     "cia402": "sim_devices.kinds.cia402:Cia402Kind",
+    "piezojena": "sim_devices.kinds.piezojena:PiezoJenaKind",
+    "daqmx": "sim_devices.kinds.daqmx:DaqmxKind",
 }
 #: the wrench a standing-alone F/T twin reads, N and N·m (clearly not zero, clearly not a load)
 ALONE_WRENCH = (0.5, -1.0, 2.0, 0.01, -0.02, 0.005)
@@ -192,6 +196,10 @@ def make_twin(name: str, kind: str, settings: Any, params: Mapping[str, Any], *,
 
 def open_endpoint(spec: Any) -> Any:
     """In the runtime: turn a real-time twin's endpoint spec into what ``Device.open`` takes."""
+    if isinstance(spec, tuple) and spec and spec[0] == "daqmx_shm":
+        from sim_devices.daqmx_twin import attach
+
+        return attach(spec)
     if isinstance(spec, tuple) and spec and spec[0] == "ethercat_shm":
         from sim_devices.ethercat_master import SimMaster
         from sim_devices.shm_wire import ShmWireClient

@@ -8,6 +8,7 @@ sensor, the force drive, the feed). ``advance_to(t_s)`` moves the world forward 
   the CSP slave's SYNC0 runs at the same rate): physics up to the step, slave cycle (newest
   outputs in, position actual out), then one F/T sample of the true contact force plus noise.
 * ``xy_table`` (``sim_devices.world_xy``): the torque-driven table of seed 000.
+* ``microscale`` (``sim_devices.world_micro``): seed 003's piezo stage and MEMS probe, 100 µs steps.
 
 Two ways to run it:
 
@@ -176,12 +177,16 @@ class _Traversed:
         return self._s.slope(s_m) if s_m < self._end else 0.0
 
 
-def make_world(scenario: Scenario | XyScenario, *, realtime: bool = False) -> WorldBase:
+def make_world(scenario: Any, *, realtime: bool = False) -> WorldBase:
     """The world of a checked scenario (``check_scenario(..., binding=...)``)."""
     if isinstance(scenario, XyScenario):
         from sim_devices.world_xy import XyTableWorld
 
         return XyTableWorld(scenario, realtime=realtime)
+    if getattr(scenario, "plant", "") == "microscale":
+        from sim_devices.world_micro import MicroWorld
+
+        return MicroWorld(scenario, realtime=realtime)
     return ForceAxisWorld(scenario, realtime=realtime)
 
 

@@ -36,7 +36,7 @@ def _error(data: dict, path: str = "rig.toml") -> ConfigError:
         (lambda d: d["rig"].update(rate_hz=0), "rig.rate_hz", "a number in [1, 10000]"),
         (lambda d: d["rig"].update(name="my rig"), "rig.name", "letters, digits"),
         (lambda d: d["devices"].pop("axis"), "axes.force.position", "a device of this rig (ft)"),
-        (lambda d: d["devices"]["ft"].update(kind="kwr76"), "devices.ft.kind", "one of 'cia402', 'ethercat', 'jr3', 'kwr75'"),
+        (lambda d: d["devices"]["ft"].update(kind="kwr76"), "devices.ft.kind", "one of 'cia402', 'daqmx', 'ethercat', 'jr3', 'kwr75', 'piezojena'"),
         (lambda d: d["devices"]["ft"].pop("kind"), "devices.ft.kind", "the device's kind"),
         (lambda d: d["devices"]["ft"].update(url="usb://x"), "devices.ft.url", "'sim://kwr75' or a kwr75 URL"),
         (lambda d: d["devices"]["ft"].update(url="sim://jr3"), "devices.ft.url", "'sim://kwr75' or 'sim://kwr75/<name>'"),

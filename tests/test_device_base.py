@@ -96,5 +96,5 @@ def test_activate_after_close_is_refused() -> None:
 
 
 def test_registry_names_the_known_kinds() -> None:
-    with pytest.raises(KeyError, match="unknown device kind 'kwr76': expected one of cia402, ethercat, jr3, kwr75"):
+    with pytest.raises(KeyError, match="unknown device kind 'kwr76': expected one of cia402, daqmx, ethercat, jr3, kwr75, piezojena"):
         load("kwr76")

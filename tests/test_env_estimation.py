@@ -127,7 +127,7 @@ def sig(ctrl: EnvEstimationController, name: str) -> float:
 @pytest.mark.parametrize("k_e", [72.5, 469.0, 976.0])
 def test_zero_steady_state_error_with_wrong_initial_estimates(k_e: float) -> None:
     """x̂_e^0 = 30 µm (surface at 12.5 µm), k̂_e^0 = 100 N/m; the estimate keeps updating."""
-    run = simulate(two_levels, 1.0, k_e=k_e)
+    run = simulate(two_levels, 1.0, k_e=k_e, ctrl_kw={"stiffness_estimate": "continuous"})
     # measured |mean e_f| <= 0.04 µN at both levels for all three stiffnesses (noise ±4 µN)
     assert abs(run.mean_error_N(0.5, 0.6)) < 1e-6
     assert abs(run.mean_error_N(0.9, 1.0)) < 1e-6
@@ -225,11 +225,36 @@ def test_stale_low_force_stiffness_weakens_the_pull(k_update_min_N: float, break
     measured), the pull stalls at -114 µN; estimating only above 100 µN keeps 88 N/m and breaks."""
     run = simulate(
         release_then(-1.2 * PULL_OFF_N), 1.5, k_e=72.5,
-        plant_kw={"pull_off_N": PULL_OFF_N}, ctrl_kw={"k_update_min_N": k_update_min_N}, mark_s=(1.0,),
+        plant_kw={"pull_off_N": PULL_OFF_N},
+        ctrl_kw={"k_update_min_N": k_update_min_N, "stiffness_estimate": "continuous"}, mark_s=(1.0,),
     )
     broke = len(run.plant.true_pull_off_events_N) > run.pull_offs_before[1.0]
     assert broke is breaks
     assert run.plant.true_in_contact is not breaks
+
+
+@pytest.mark.parametrize("k_e", [72.5, 469.0, 976.0])
+def test_the_papers_procedure_keeps_the_first_steps_estimate_and_breaks_the_contact(k_e: float) -> None:
+    """``first_step`` (the default): k̂_e frozen when f_r leaves 1 mN; the same -1.2 x pull-off that
+    the continuous estimate fails to break (above) breaks the contact, on every stiffness."""
+    run = simulate(release_then(-1.2 * PULL_OFF_N), 1.5, k_e=k_e, plant_kw={"pull_off_N": PULL_OFF_N}, mark_s=(1.0,))
+    assert sig(run.ctrl, "k_frozen") == 1.0
+    assert sig(run.ctrl, "k_hat_e_N_per_m") == pytest.approx(k_e, rel=0.02)
+    assert run.pull_offs_before[1.0] == 0  # held through the release to f_r = 0
+    assert len(run.plant.true_pull_off_events_N) == 1 and not run.plant.true_in_contact
+
+
+@pytest.mark.parametrize("k_e", [469.0, 976.0])
+def test_a_step_release_to_zero_holds_the_contact(k_e: float) -> None:
+    """1 mN -> 0 as a step (no ramp): the default damping's undershoot stays under the 116 µN
+    pull-off (measured 3.8 % at 976 N/m); D_d = 1 overshoots 89 % and tears the contact off."""
+    def fr(t_s: float) -> float:
+        return 0.0 if t_s < 0.2 else F1_N if t_s < 0.6 else 0.0
+
+    held = simulate(fr, 1.0, k_e=k_e, plant_kw={"pull_off_N": PULL_OFF_N})
+    assert not held.plant.true_pull_off_events_N and held.plant.true_in_contact
+    torn = simulate(fr, 1.0, k_e=k_e, plant_kw={"pull_off_N": PULL_OFF_N}, ctrl_kw={"d_d_Ns_per_m": 1.0})
+    assert torn.plant.true_pull_off_events_N
 
 
 # ---------------------------------------------------------------- dead zone (Sec. III)
@@ -237,8 +262,8 @@ def test_stale_low_force_stiffness_weakens_the_pull(k_update_min_N: float, break
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_noise_below_the_dead_zone_never_detects_contact(seed: int) -> None:
-    """Surface out of reach, force noise ±4 µN < 5 µN dead zone: 0.3 s of approach, no contact."""
-    run = simulate(lambda t: 0.0, 0.3, seed=seed, plant_kw={"surface_m": 150e-6, "force_noise_N": 4e-6})
+    """Surface out of reach, force noise ±4 µN < 5 µN dead zone: 1 s of approach, no contact."""
+    run = simulate(lambda t: 0.0, 1.0, seed=seed, plant_kw={"surface_m": 150e-6, "force_noise_N": 4e-6})
     assert max(abs(f) for f in run.f_N) > 3e-6  # the noise is really there (measured 4.0-4.4 µN)
     assert not any(run.located) and not any(run.contact_sig)
     assert sig(run.ctrl, "x_hat_e_m") == run.ctrl.x_e0_m

@@ -20,7 +20,7 @@ def test_each_twin_answers_with_identity_and_readings(url: str, identity: str, r
 
 
 @pytest.mark.parametrize("url, code, fragment", [
-    ("sim://nope", 2, "no device for 'sim://nope': expected one of sim://kwr75, sim://jr3, sim://ethercat, sim://cia402, serial:"),
+    ("sim://nope", 2, "no device for 'sim://nope': expected one of sim://kwr75, sim://jr3, sim://ethercat, sim://cia402, sim://piezojena, sim://daqmx, serial:"),
     ("http://example", 2, "expected one of"),
     ("serial://ttyUSB0", 2, "the device path must follow serial://"),
     ("serial:///dev/hil-no-such-port", 3, "did not answer as a device should: probe: cannot open serial port"),

@@ -122,7 +122,7 @@ def test_measured_position_outside_the_workspace_is_a_fault() -> None:
     sup = Supervisor(cfg, PERIOD_S)
     assert sup.position_fault(0.0305) is None  # within the tolerance: a following axis lags
     reason = sup.position_fault(0.0315)
-    assert reason is not None and "0.031500 m outside the workspace" in reason
+    assert reason is not None and "0.0315 m outside the workspace" in reason
     assert sup.position_fault(-0.0215) is not None
 
 
@@ -343,7 +343,7 @@ def test_contact_lost_in_contact_mode_is_a_fault(tmp_path: Path) -> None:
     assert status == EXIT_FAULT
     (lost, *_) = _events(rec, "contact_lost")
     (f,) = _events(rec, "fault")
-    assert f["error"] == "contact_lost" and "contact lost while tracking fd = 10.000 N" in f["reason"]
+    assert f["error"] == "contact_lost" and "contact lost while tracking fd = 10 N" in f["reason"]
     assert f["t"] == lost["t"]
 
 
