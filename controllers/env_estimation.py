@@ -79,10 +79,10 @@ class EnvEstimationController(Controller):
       microscale rig (deploy/rigs/seed003.toml, ``python -m hil.bench_micro``), both meet the
       2 µN steady-state target on all three structures, hold the contact at ``f_r = 0`` and break
       it with the negative reference; the continuous estimate tracks the later steps a little
-      closer (0.06 against 1.03 µN on 72.5 N/m, both well under the probe's ±4 µN noise), but at
+      closer (0.05 against 0.87 µN on 72.5 N/m, both well under the probe's ±4 µN noise), but at
       ``f_r = 0`` eq. 10 keeps updating on forces of a few µN where eq. 19's relative error is
-      large, and ``k̂_e`` ends the run at 454 N/m on the 72.5 N/m structure and 1265 N/m on 976
-      (frozen: 73.0 and 983). An estimator 6x off is the worse estimator by the paper's own
+      large, and ``k̂_e`` ends the run at 390 N/m on the 72.5 N/m structure, 289 on 469 and 1059 on
+      976 (frozen: 72.9, 470.1 and 981.1). An estimator 5x off is the worse estimator by the paper's own
       measure (Sec. VI-B, stiffness within 5-11 %), and a stale ``k̂_e`` weakens a negative
       reference's pull (eq. 9 residual; on the bare plant a -1.2 x pull-off reference then stalls
       at -114 µN, tests/test_env_estimation.py). Hence the default.

@@ -58,12 +58,12 @@ def test_zero_error_contact_held_at_zero_and_broken_by_the_pull(tmp_path: Path, 
     """The whole task of Fig. 4/5 in lockstep: 1, 1.5, 1 mN, 0, then -200 µN (figures from the recording)."""
     r = run_one(str(RIG), k_e, "env_estimation", str(tmp_path), ("telemetry.enabled=false",))
     assert r["status"] == 0 and r["fault"] is None
-    # measured max |ss error| 1.03 µN (72.5) and 0.12 µN (976) on the true force, last 80 ms of each step
+    # measured max |ss error| 0.87 µN (72.5) and 0.10 µN (976) on the true force, last 80 ms of each step
     assert len(r["ss_errors_uN"]) == 3 and r["max_abs_ss_error_uN"] < 2.0
     assert r["held_at_zero"] and r["broken_by_negative"]
-    # measured from the probe's force 117.3 and 108.9 µN (the plant's pull-off is 116 µN)
+    # measured from the probe's force 117.7 and 108.9 µN (the plant's pull-off is 116 µN)
     assert 95.0 < r["pull_off_uN"] < 130.0
-    # the paper's procedure: k̂e from the first step, frozen (measured 73.0 and 983.2 N/m)
+    # the paper's procedure: k̂e from the first step, frozen (measured 72.9 and 981.1 N/m)
     assert r["k_hat_final_N_per_m"] == pytest.approx(k_e, rel=0.02)
 
 
