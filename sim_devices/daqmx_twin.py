@@ -5,7 +5,7 @@ No software DAQmx device exists to talk to, so the twin is emulated at the nidaq
 as the EtherCAT twin is at pysoem's: ``SimNidaqmx`` offers ``Task()`` (``ai_channels``,
 ``ao_channels``, ``timing``, ``in_stream``, ``start``, ``read``, ``write``,
 ``wait_for_next_sample_clock``, ``stop``, ``close``), ``constants`` and ``errors.DaqError``
-(``.error_code``), the names and codes of ``drivers.daqmx.channels``.
+(``.error_code``), the names and codes of ``drivers.daqmx.protocol``.
 
 The board (assumed: an NI M/X-series card, 16 AI and 4 AO channels, 16-bit converters):
 
@@ -83,7 +83,7 @@ from multiprocessing.shared_memory import SharedMemory
 from types import SimpleNamespace
 from typing import Any
 
-from drivers.daqmx import channels as ch
+from drivers.daqmx import protocol as ch
 from sim_devices.shm_wire import _attach_untracked
 
 MAGIC = b"HDAQ"

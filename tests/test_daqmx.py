@@ -12,7 +12,7 @@ from multiprocessing.shared_memory import SharedMemory
 import pytest
 
 from drivers.base import Reading
-from drivers.daqmx import channels as ch
+from drivers.daqmx import protocol as ch
 from drivers.daqmx.device import DaqmxDevice, DaqmxError, DaqmxGoneError, parse_url
 from drivers.errors import DeviceError, DeviceStateError, TransportError
 from hil.clock_device import DeviceClock

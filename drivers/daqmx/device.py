@@ -17,7 +17,7 @@ when a ``daqmx://<device>`` URL is opened (``pip install '.[daqmx]'``), or the t
 ``read``, ``write``, ``stop``, ``close``, ``constants.AcquisitionType.HW_TIMED_SINGLE_POINT``,
 ``errors.DaqError`` (``.error_code``), and ``task.wait_for_next_sample_clock(timeout)`` where the
 API has it (the twin does; nidaqmx-python does not, see ``_wait_for_next_sample_clock``). Sources
-of each fact: ``drivers.daqmx.channels``.
+of each fact: ``drivers.daqmx.protocol``.
 
 Decisions taken here:
 
@@ -51,8 +51,8 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 from drivers.base import Device, Reading, WaitCycle, setting
-from drivers.daqmx import channels as ch
-from drivers.daqmx.channels import parse_url
+from drivers.daqmx import protocol as ch
+from drivers.daqmx.protocol import parse_url
 from drivers.errors import DeviceError, DeviceStateError, DeviceTimeoutError, TransportError
 
 __all__ = ["DaqmxDevice", "DaqmxError", "DaqmxGoneError", "SIM_DEVICE_NAME", "parse_url"]
