@@ -34,16 +34,14 @@ Decisions taken here:
 """
 from __future__ import annotations
 
-import io
 import math
-import os
 from collections import deque
 from collections.abc import Sequence
 from types import TracebackType
 
 from drivers.kwr75 import protocol
-from sim_devices.byte_pipe import BytePipeEnd, PeerClosedError, byte_pipe
-from sim_devices.pty import open_raw_pty, read_available
+from sim_devices.byte_pipe import BytePipeEnd
+from sim_devices.serial_end import ENDPOINTS, SerialEnd
 
 DEFAULT_OFFSET_KGF: tuple[float, ...] = (0.15, -0.12, 0.40, 0.006, -0.004, 0.002)
 """Static offset of an unloaded sensor: Fx Fy Fz in kgf, Mx My Mz in kgf*m (a few hundred grams)."""
@@ -51,8 +49,6 @@ DEFAULT_OFFSET_KGF: tuple[float, ...] = (0.15, -0.12, 0.40, 0.006, -0.004, 0.002
 SIM_COMMAND_LOG_LEN = 64
 """Commands remembered in ``sim_commands`` (newest last)."""
 
-ENDPOINTS = ("pty", "pipe")
-"""Transports the twin serves: a pty for real time, an in-process byte pipe for lockstep."""
 PIPE_PORT_NAME = "pipe:kwr75"
 """``port_path`` and ``port`` of the pipe endpoint: a description, nothing to open."""
 
@@ -78,17 +74,10 @@ class Kwr75Twin:
         offset = tuple(float(v) for v in offset_kgf)
         if len(offset) != 6 or not all(math.isfinite(v) for v in offset):
             raise ValueError(f"offset_kgf = {tuple(offset_kgf)!r}: expected six finite numbers (kgf, kgf*m)")
-        if endpoint not in ENDPOINTS:
-            raise ValueError(f"endpoint = {endpoint!r}: expected one of {', '.join(map(repr, ENDPOINTS))}")
+        self._port = SerialEnd(endpoint, PIPE_PORT_NAME, "Kwr75Twin", "Kwr75Driver.from_url")
         self.offset_kgf = offset
         self.send_only = bool(send_only)
         self.endpoint = endpoint
-        self._is_open = False
-        self._pipe_host: BytePipeEnd | None = None
-        self._pipe_dev: BytePipeEnd | None = None
-        self._master = -1
-        self._slave = -1
-        self._port_path = ""
         self._cmd = bytearray()
         self._streaming = False
         self._once_armed = False
@@ -110,39 +99,21 @@ class Kwr75Twin:
             RuntimeError: if the twin is already open.
             OSError: if no pty can be created.
         """
-        if self._is_open:
-            raise RuntimeError("Kwr75Twin is already open")
-        if self.endpoint == "pipe":
-            self._pipe_host, self._pipe_dev = byte_pipe(PIPE_PORT_NAME)
-            self._port_path = PIPE_PORT_NAME
-            self._power_up()
-            return
-        master, slave, path = open_raw_pty()  # raw, the slave kept open (sim_devices.pty)
-        self._master, self._slave, self._port_path = master, slave, path
+        self._port.open()
         self._power_up()
 
     def _power_up(self) -> None:
-        self._is_open = True
         self._cmd.clear()
         self._streaming = self.send_only
         self._once_armed = False
 
     def close(self) -> None:
         """Close both pty ends, or the twin's end of the pipe; calling it again does nothing."""
-        master, slave = self._master, self._slave
-        self._master = self._slave = -1
-        dev, self._pipe_dev, self._pipe_host = self._pipe_dev, None, None
-        self._is_open = False
         self._streaming = False
-        for fd in (master, slave):
-            if fd >= 0:
-                os.close(fd)
-        if dev is not None:
-            # the driver's end stays with the driver, which then reads PeerClosedError
-            dev.close()
+        self._port.close()
 
     def __enter__(self) -> Kwr75Twin:
-        if not self._is_open:
+        if not self._port.is_open:
             self.open()
         return self
 
@@ -153,44 +124,17 @@ class Kwr75Twin:
     @property
     def port_path(self) -> str:
         """Path of the pty slave, for the driver to open (e.g. ``/dev/pts/3``); ``"pipe:kwr75"`` for a pipe."""
-        self._check_open()
-        return self._port_path
+        return self._port.port_path
 
     @property
     def master_fd(self) -> int:
-        """The master fd, for ``select()`` on commands arriving from the driver.
-
-        Raises:
-            RuntimeError: if the twin is not open.
-            io.UnsupportedOperation: for the pipe endpoint, which has no fd.
-        """
-        self._check_open()
-        if self._pipe_dev is not None:
-            raise io.UnsupportedOperation(
-                "Kwr75Twin(endpoint='pipe') has no master fd: nothing to select on, call service() directly")
-        return self._master
+        """The master fd, for ``select()`` on commands arriving from the driver (``SerialEnd``)."""
+        return self._port.master_fd
 
     def client(self) -> BytePipeEnd:
-        """The driver's end of the pipe, a ``SerialLike`` for ``Kwr75Driver(port, ...)``.
-
-        The same end until the driver closes it; then a fresh pipe (the port opened again), after
-        the twin has taken in what the old end wrote, so ``service()`` still acts on it.
-
-        Returns:
-            The open host end of the pipe, named ``"pipe:kwr75"``.
-
-        Raises:
-            RuntimeError: if the twin is not open, or serves a pty (open ``port_path`` instead).
-        """
-        self._check_open()
-        if self._pipe_host is None or self._pipe_dev is None:
-            raise RuntimeError(f"Kwr75Twin(endpoint='pty') has no in-process client: open the pty "
-                               f"{self._port_path!r} with pyserial (Kwr75Driver.from_url)")
-        if not self._pipe_host.is_open:
-            self._receive()
-            self._pipe_dev.close()
-            self._pipe_host, self._pipe_dev = byte_pipe(PIPE_PORT_NAME)
-        return self._pipe_host
+        """The driver's end of the pipe, a ``SerialLike`` for ``Kwr75Driver(port, ...)``: the same
+        end until the driver closes it, then a fresh pipe (``SerialEnd.client``)."""
+        return self._port.client(self._receive)
 
     @property
     def streaming(self) -> bool:
@@ -268,17 +212,7 @@ class Kwr75Twin:
 
     def _receive(self) -> None:
         """Move every command byte waiting on the transport into ``_cmd``."""
-        dev = self._pipe_dev
-        if dev is not None:
-            try:
-                n = dev.in_waiting
-                data = dev.read(n) if n else b""
-            except PeerClosedError:
-                return  # the driver closed its port and everything it wrote was taken in
-            self.sim_bytes_received += len(data)
-            self._cmd += data
-            return
-        data = read_available(self._master)
+        data = self._port.receive()
         self.sim_bytes_received += len(data)
         self._cmd += data
 
@@ -305,17 +239,10 @@ class Kwr75Twin:
             self.sim_frames_sent += 1
 
     def _write(self, data: bytes) -> int:
-        dev = self._pipe_dev
-        try:
-            n = dev.write(data) if dev is not None else os.write(self._master, data)
-        except BlockingIOError:
-            n = 0
-        except PeerClosedError:
-            n = 0  # the driver closed its port: nobody receives these bytes
+        n = self._port.write(data)
         self.sim_bytes_sent += n
         self.sim_overrun_bytes += len(data) - n
         return n
 
     def _check_open(self) -> None:
-        if not self._is_open:
-            raise RuntimeError("Kwr75Twin is not open: call open() or use it as a context manager")
+        self._port.check_open()

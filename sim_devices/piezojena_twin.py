@@ -43,20 +43,17 @@ Decisions taken here:
 """
 from __future__ import annotations
 
-import io
 import math
-import os
 import random
 from collections import deque
 from dataclasses import dataclass
 from types import TracebackType
 
 from drivers.piezojena import protocol as p
-from sim_devices.byte_pipe import BytePipeEnd, PeerClosedError, byte_pipe
+from sim_devices.byte_pipe import BytePipeEnd
 from sim_devices.plants_piezo import STAGE_BANDWIDTH_HZ, STAGE_DAMPING_RATIO, STAGE_MAX_SPEED_MPS
-from sim_devices.pty import open_raw_pty, read_available
+from sim_devices.serial_end import SerialEnd
 
-ENDPOINTS = ("pty", "pipe")
 PIPE_PORT_NAME = "pipe:piezojena"
 #: the standing-alone stage model's integration step, s
 STAGE_STEP_S = 1e-4
@@ -116,8 +113,7 @@ class PiezoJenaTwin:
         if not (math.isfinite(voltage_min_V) and math.isfinite(voltage_max_V) and voltage_min_V < voltage_max_V):
             raise ValueError(f"voltage_max_V = {voltage_max_V!r}: expected finite limits with voltage_min_V = "
                              f"{voltage_min_V!r} below it")
-        if endpoint not in ENDPOINTS:
-            raise ValueError(f"endpoint = {endpoint!r}: expected one of {', '.join(map(repr, ENDPOINTS))}")
+        self._port = SerialEnd(endpoint, PIPE_PORT_NAME, "PiezoJenaTwin", "PiezoJenaDevice.from_url")
         self.model = model
         self.endpoint = endpoint
         self.travel_m = float(travel_m)
@@ -128,11 +124,6 @@ class PiezoJenaTwin:
         self._n = n
         self._span_V = self.voltage_max_V - self.voltage_min_V
         self.mess_phase_s = random.Random(seed).random() * p.MESS_REFRESH_30DV_S if self._d.mess_refresh_s else 0.0
-        self._is_open = False
-        self._pipe_host: BytePipeEnd | None = None
-        self._pipe_dev: BytePipeEnd | None = None
-        self._master = self._slave = -1
-        self._port_path = ""
         self._silent = False
         self._modulation_V = 0.0
         self.sim_commands: deque[str] = deque(maxlen=SIM_COMMAND_LOG_LEN)
@@ -162,31 +153,17 @@ class PiezoJenaTwin:
             RuntimeError: the twin is already open.
             OSError: no pty can be created.
         """
-        if self._is_open:
-            raise RuntimeError("PiezoJenaTwin is already open")
-        if self.endpoint == "pipe":
-            self._pipe_host, self._pipe_dev = byte_pipe(PIPE_PORT_NAME)
-            self._port_path = PIPE_PORT_NAME
-        else:
-            self._master, self._slave, self._port_path = open_raw_pty()
-        self._is_open = True
+        self._port.open()
         self._power_up()
         if self._d is p.DV30:
             self._write(BANNER_30DV.encode("ascii") + self._d.reply_end)
 
     def close(self) -> None:
         """Close the pty, or the twin's end of the pipe; calling it again does nothing."""
-        master, slave, self._master, self._slave = self._master, self._slave, -1, -1
-        dev, self._pipe_dev, self._pipe_host = self._pipe_dev, None, None
-        self._is_open = False
-        for fd in (master, slave):
-            if fd >= 0:
-                os.close(fd)
-        if dev is not None:
-            dev.close()
+        self._port.close()
 
     def __enter__(self) -> PiezoJenaTwin:
-        if not self._is_open:
+        if not self._port.is_open:
             self.open()
         return self
 
@@ -197,36 +174,16 @@ class PiezoJenaTwin:
     @property
     def port_path(self) -> str:
         """The pty slave's path for the driver to open; ``"pipe:piezojena"`` for a pipe."""
-        self._check_open()
-        return self._port_path
+        return self._port.port_path
 
     @property
     def master_fd(self) -> int:
-        """The pty master, for ``select()`` on commands arriving.
-
-        Raises:
-            io.UnsupportedOperation: for the pipe endpoint, which has no fd.
-        """
-        self._check_open()
-        if self._pipe_dev is not None:
-            raise io.UnsupportedOperation("PiezoJenaTwin(endpoint='pipe') has no fd: call service() directly")
-        return self._master
+        """The pty master, for ``select()`` on commands arriving (``SerialEnd``)."""
+        return self._port.master_fd
 
     def client(self) -> BytePipeEnd:
-        """The driver's end of the pipe (a fresh pipe once the driver closed the old one).
-
-        Raises:
-            RuntimeError: the twin is not open, or serves a pty (open ``port_path`` instead).
-        """
-        self._check_open()
-        if self._pipe_host is None or self._pipe_dev is None:
-            raise RuntimeError(f"PiezoJenaTwin(endpoint='pty') has no in-process client: open {self._port_path!r} "
-                               f"with pyserial (PiezoJenaDevice.from_url)")
-        if not self._pipe_host.is_open:
-            self._receive()
-            self._pipe_dev.close()
-            self._pipe_host, self._pipe_dev = byte_pipe(PIPE_PORT_NAME)
-        return self._pipe_host
+        """The driver's end of the pipe (a fresh pipe once the driver closed the old one)."""
+        return self._port.client(self._receive)
 
     # -- the stage, for the world ------------------------------------------------------------
     @property
@@ -497,30 +454,17 @@ class PiezoJenaTwin:
 
     # -- internals ---------------------------------------------------------------------------
     def _receive(self) -> bytes:
-        dev = self._pipe_dev
-        if dev is not None:
-            try:
-                n = dev.in_waiting
-                data = dev.read(n) if n else b""
-            except PeerClosedError:
-                data = b""  # the driver closed its port after everything it wrote was taken in
-        else:
-            data = read_available(self._master)
+        data = self._port.receive()
         self.sim_bytes_received += len(data)
         return data
 
     def _write(self, data: bytes) -> None:
-        dev = self._pipe_dev
-        try:
-            n = dev.write(data) if dev is not None else os.write(self._master, data)
-        except (BlockingIOError, PeerClosedError):
-            n = 0
+        n = self._port.write(data)
         self.sim_bytes_sent += n
         self.sim_overrun_bytes += len(data) - n
 
     def _check_open(self) -> None:
-        if not self._is_open:
-            raise RuntimeError("PiezoJenaTwin is not open: call open() or use it as a context manager")
+        self._port.check_open()
 
 
 def _number(text: str) -> float | None:
