@@ -9,13 +9,13 @@ sensor has no tare command).
 from __future__ import annotations
 
 import math
-import urllib.parse
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
 from drivers.errors import DeviceStateError, DeviceTimeoutError, TransportError
 from drivers.kwr75 import protocol
+from drivers.serial_url import split_serial_url
 
 STALE_AFTER_S = 0.05
 """Default watchdog: 50 frame periods at the sensor's 1 kHz without a frame is a fault."""
@@ -364,29 +364,10 @@ def parse_url(url: str) -> tuple[str, int]:
     Raises:
         ValueError: naming what is wrong and the expected form.
     """
-    if not isinstance(url, str) or not url:
-        raise ValueError(f"KWR75 URL {url!r}: expected {URL_FORMS}")
-    if "://" not in url:
-        return url, protocol.BAUDRATE
-    parts = urllib.parse.urlsplit(url)
-    if parts.scheme != "serial":
-        raise ValueError(f"KWR75 URL {url!r}: scheme {parts.scheme!r} is not served here; expected {URL_FORMS}")
-    if parts.netloc or not parts.path:
-        raise ValueError(f"KWR75 URL {url!r}: the device path must follow serial:// (three slashes "
-                         f"for an absolute path); expected {URL_FORMS}")
+    path, options = split_serial_url(url, "KWR75", URL_FORMS, _URL_OPTIONS)
     baudrate = protocol.BAUDRATE
-    try:
-        pairs = urllib.parse.parse_qsl(parts.query, keep_blank_values=True, strict_parsing=bool(parts.query))
-    except ValueError as err:
-        raise ValueError(f"KWR75 URL {url!r}: query {parts.query!r} is malformed; expected {URL_FORMS}") from err
-    seen: set[str] = set()
-    for key, value in pairs:
-        if key not in _URL_OPTIONS:
-            raise ValueError(f"KWR75 URL {url!r}: unknown option {key!r} (known: {', '.join(_URL_OPTIONS)}); "
-                             f"expected {URL_FORMS}")
-        if key in seen:
-            raise ValueError(f"KWR75 URL {url!r}: option {key!r} given twice; expected {URL_FORMS}")
-        seen.add(key)
+    if "baudrate" in options:
+        value = options["baudrate"]
         try:
             baudrate = int(value)
         except ValueError:
@@ -394,4 +375,4 @@ def parse_url(url: str) -> tuple[str, int]:
         if baudrate <= 0:
             raise ValueError(f"KWR75 URL {url!r}: baudrate={value!r} is not a positive integer; "
                              f"expected {URL_FORMS}")
-    return parts.path, baudrate
+    return path, baudrate

@@ -50,7 +50,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
-import urllib.parse
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -61,6 +60,7 @@ import serial
 from drivers.base import Device, Reading, WaitCycle, check_settings, setting
 from drivers.errors import DeviceError, DeviceStateError, DeviceTimeoutError, TransportError
 from drivers.piezojena import protocol as p
+from drivers.serial_url import split_serial_url
 
 __all__ = ["PiezoJenaDevice", "parse_url"]
 
@@ -482,28 +482,8 @@ def parse_url(url: str) -> tuple[str, str | None]:
     Raises:
         ValueError: naming what is wrong and the expected form.
     """
-    if not isinstance(url, str) or not url:
-        raise ValueError(f"piezojena URL {url!r}: expected {URL_FORMS}")
-    if "://" not in url:
-        return url, None
-    parts = urllib.parse.urlsplit(url)
-    if parts.scheme != "serial":
-        raise ValueError(f"piezojena URL {url!r}: scheme {parts.scheme!r} is not served here; expected {URL_FORMS}")
-    if parts.netloc or not parts.path:
-        raise ValueError(f"piezojena URL {url!r}: the device path must follow serial:// (three slashes for an "
-                         f"absolute path); expected {URL_FORMS}")
-    try:
-        pairs = urllib.parse.parse_qsl(parts.query, keep_blank_values=True, strict_parsing=bool(parts.query))
-    except ValueError:
-        raise ValueError(f"piezojena URL {url!r}: query {parts.query!r} is malformed; expected {URL_FORMS}") from None
-    model: str | None = None
-    for key, value in pairs:
-        if key not in _URL_OPTIONS:
-            raise ValueError(f"piezojena URL {url!r}: unknown option {key!r} (known: {', '.join(_URL_OPTIONS)}); "
-                             f"expected {URL_FORMS}")
-        if model is not None:
-            raise ValueError(f"piezojena URL {url!r}: option {key!r} given twice; expected {URL_FORMS}")
-        if value not in p.DIALECTS:
-            raise ValueError(f"piezojena URL {url!r}: model={value!r}: expected one of {', '.join(_MODELS)}")
-        model = value
-    return parts.path, model
+    path, options = split_serial_url(url, "piezojena", URL_FORMS, _URL_OPTIONS)
+    model = options.get("model")
+    if model is not None and model not in p.DIALECTS:
+        raise ValueError(f"piezojena URL {url!r}: model={model!r}: expected one of {', '.join(_MODELS)}")
+    return path, model
