@@ -42,6 +42,22 @@ def rig(overrides: dict[str, dict[str, Any]] | None = None, *, telemetry: bool =
     return dataclasses.replace(cfg, telemetry=tel)
 
 
+def assert_config_errors(rig_path: Path, cases: list[tuple[Any, str, str]]) -> None:
+    """Each ``(mutate, key, fragment)``: the rig file's table changed by ``mutate`` is refused,
+    naming ``key``, with ``fragment`` in the message."""
+    from hil.errors import ConfigError
+
+    for mutate, key, fragment in cases:
+        d = tomllib.loads(Path(rig_path).read_text())
+        mutate(d)
+        try:
+            parse_config(d, "s.toml")
+        except ConfigError as err:
+            assert err.key == key and fragment in str(err), (key, str(err))
+        else:
+            raise AssertionError(f"{key}: no ConfigError for {fragment!r}")
+
+
 def read_mcap(path: str | Path) -> dict[str, list[dict[str, Any]]]:
     """All messages of an MCAP file by topic, decoded from JSON."""
     from mcap.reader import make_reader

@@ -20,9 +20,8 @@ import numpy as np
 import pytest
 
 from hil.config import RigConfig, parse_config
-from hil.errors import ConfigError
 from hil.run import EXIT_FAULT, EXIT_OK, run
-from rigutil import ROOT, mcap_finished, read_mcap
+from rigutil import ROOT, assert_config_errors, mcap_finished, read_mcap
 from sim_devices.faults import faults_for, parse_fault
 
 WOOD = ROOT / "deploy" / "rigs" / "seed000.toml"
@@ -184,12 +183,7 @@ def test_config_errors_of_the_rig(tmp_path: Path) -> None:
         (lambda d: d["axes"]["feed"]["path"].update(speed_m_per_s=0.0), "axes.feed.path.speed_m_per_s", "a number in (0, 10]"),
         (lambda d: d["axes"]["feed"].update(command="y/torque"), "axes.feed.command", "a command interface of y"),
     ]
-    for mutate, key, fragment in cases:
-        d = _dict()
-        mutate(d)
-        with pytest.raises(ConfigError) as info:
-            parse_config(d, "s.toml")
-        assert info.value.key == key and fragment in str(info.value), (key, str(info.value))
+    assert_config_errors(WOOD, cases)
 
 
 def test_the_rig_runs_in_real_time_through_the_slcan_adapter(tmp_path: Path) -> None:

@@ -23,7 +23,7 @@ from hil.errors import ConfigError
 from hil.metrics import pull_offs, step_figures
 from hil.run import EXIT_FAULT, run
 from sim_devices.faults import parse_fault
-from tests.rigutil import ROOT, mcap_finished, read_mcap
+from rigutil import ROOT, assert_config_errors, mcap_finished, read_mcap
 
 RIG = ROOT / "deploy" / "rigs" / "seed003.toml"
 SERIAL = ROOT / "deploy" / "rigs" / "seed003-serial.toml"
@@ -137,12 +137,7 @@ def test_config_errors_of_the_rig() -> None:
         (lambda d: d["axes"]["force"].update(sensor="amp/position"), "axes.force.sensor", "a force interface"),
         (lambda d: d["safety"].update(start_tolerance_m=2e-6), "safety.start_tolerance_m", "at most safety.position_tolerance_m"),
     ]
-    for mutate, key, fragment in cases:
-        d = _dict()
-        mutate(d)
-        with pytest.raises(ConfigError) as info:
-            parse_config(d, "s.toml")
-        assert info.value.key == key and fragment in str(info.value), (key, str(info.value))
+    assert_config_errors(RIG, cases)
 
 
 def test_the_serial_path_refuses_a_rate_its_line_cannot_carry() -> None:
