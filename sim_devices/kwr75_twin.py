@@ -37,11 +37,9 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Sequence
-from types import TracebackType
 
 from drivers.kwr75 import protocol
-from sim_devices.byte_pipe import BytePipeEnd
-from sim_devices.serial_end import ENDPOINTS, SerialEnd
+from sim_devices.serial_end import ENDPOINTS, SerialEnd, SerialTwin
 
 DEFAULT_OFFSET_KGF: tuple[float, ...] = (0.15, -0.12, 0.40, 0.006, -0.004, 0.002)
 """Static offset of an unloaded sensor: Fx Fy Fz in kgf, Mx My Mz in kgf*m (a few hundred grams)."""
@@ -55,7 +53,7 @@ PIPE_PORT_NAME = "pipe:kwr75"
 _MAX_CMD_LEN = max(len(c) for c in protocol.COMMANDS)
 
 
-class Kwr75Twin:
+class Kwr75Twin(SerialTwin):
     """A KWR75 on a pty or a byte pipe: streams frames of the simulated wrench, obeys the serial commands."""
 
     def __init__(self, *, offset_kgf: Sequence[float] = DEFAULT_OFFSET_KGF, send_only: bool = False,
@@ -111,30 +109,6 @@ class Kwr75Twin:
         """Close both pty ends, or the twin's end of the pipe; calling it again does nothing."""
         self._streaming = False
         self._port.close()
-
-    def __enter__(self) -> Kwr75Twin:
-        if not self._port.is_open:
-            self.open()
-        return self
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.close()
-
-    @property
-    def port_path(self) -> str:
-        """Path of the pty slave, for the driver to open (e.g. ``/dev/pts/3``); ``"pipe:kwr75"`` for a pipe."""
-        return self._port.port_path
-
-    @property
-    def master_fd(self) -> int:
-        """The master fd, for ``select()`` on commands arriving from the driver (``SerialEnd``)."""
-        return self._port.master_fd
-
-    def client(self) -> BytePipeEnd:
-        """The driver's end of the pipe, a ``SerialLike`` for ``Kwr75Driver(port, ...)``: the same
-        end until the driver closes it, then a fresh pipe (``SerialEnd.client``)."""
-        return self._port.client(self._receive)
 
     @property
     def streaming(self) -> bool:

@@ -47,12 +47,10 @@ import math
 import random
 from collections import deque
 from dataclasses import dataclass
-from types import TracebackType
 
 from drivers.piezojena import protocol as p
-from sim_devices.byte_pipe import BytePipeEnd
 from sim_devices.plants_piezo import STAGE_BANDWIDTH_HZ, STAGE_DAMPING_RATIO, STAGE_MAX_SPEED_MPS
-from sim_devices.serial_end import SerialEnd
+from sim_devices.serial_end import SerialEnd, SerialTwin
 
 PIPE_PORT_NAME = "pipe:piezojena"
 #: the standing-alone stage model's integration step, s
@@ -81,7 +79,7 @@ class _Channel:
     sr_V_per_ms: float = 0.0
 
 
-class PiezoJenaTwin:
+class PiezoJenaTwin(SerialTwin):
     """A piezosystem jena amplifier and its stage on a pty or a byte pipe."""
 
     def __init__(self, model: str = "nv40", *, channels: int = 3, travel_m: float = 200e-6, endpoint: str = "pipe",
@@ -161,29 +159,6 @@ class PiezoJenaTwin:
     def close(self) -> None:
         """Close the pty, or the twin's end of the pipe; calling it again does nothing."""
         self._port.close()
-
-    def __enter__(self) -> PiezoJenaTwin:
-        if not self._port.is_open:
-            self.open()
-        return self
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.close()
-
-    @property
-    def port_path(self) -> str:
-        """The pty slave's path for the driver to open; ``"pipe:piezojena"`` for a pipe."""
-        return self._port.port_path
-
-    @property
-    def master_fd(self) -> int:
-        """The pty master, for ``select()`` on commands arriving (``SerialEnd``)."""
-        return self._port.master_fd
-
-    def client(self) -> BytePipeEnd:
-        """The driver's end of the pipe (a fresh pipe once the driver closed the old one)."""
-        return self._port.client(self._receive)
 
     # -- the stage, for the world ------------------------------------------------------------
     @property

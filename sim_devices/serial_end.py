@@ -10,6 +10,8 @@ from __future__ import annotations
 import io
 import os
 from collections.abc import Callable
+from types import TracebackType
+from typing import Any
 
 from sim_devices.byte_pipe import BytePipeEnd, PeerClosedError, byte_pipe
 from sim_devices.pty import open_raw_pty, read_available
@@ -131,3 +133,44 @@ class SerialEnd:
             return dev.write(data) if dev is not None else os.write(self._master, data)
         except (BlockingIOError, PeerClosedError):
             return 0
+
+
+class SerialTwin:
+    """What a twin on a ``SerialEnd`` offers the world and the driver, written once: a subclass
+    sets ``self._port`` and defines ``open``, ``close`` and ``_receive`` (taking in what the
+    driver sent)."""
+
+    _port: SerialEnd
+
+    def open(self) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def _receive(self) -> Any:
+        raise NotImplementedError
+
+    def __enter__(self) -> Any:
+        if not self._port.is_open:
+            self.open()
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    @property
+    def port_path(self) -> str:
+        """The pty slave's path for the driver to open (``/dev/pts/3``), or the pipe's name."""
+        return self._port.port_path
+
+    @property
+    def master_fd(self) -> int:
+        """The pty master, for ``select()`` on bytes arriving from the driver (``SerialEnd``)."""
+        return self._port.master_fd
+
+    def client(self) -> BytePipeEnd:
+        """The driver's end of the pipe, a pyserial-like port: the same end until the driver
+        closes it, then a fresh pipe (``SerialEnd.client``)."""
+        return self._port.client(self._receive)
