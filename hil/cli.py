@@ -7,6 +7,7 @@
                      [--fault DEVICE:FAULT[=ARG]@SECONDS]... [--set KEY=VALUE]...
     hil rerun RUN.mcap [--record PATH] [--set KEY=VALUE]...
     hil plot RUN.mcap [--out FILE.png]
+    hil bench [--rig FILE]... [--controllers NAMES] [--out DIR] [--json FILE] [--jobs N]
     hil check RIG.toml
     hil faults RIG.toml
     hil cmd RIG VERB [ARGS]... [--connect EP]... [--token T]
@@ -131,7 +132,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] in ("rerun", "plot"):  # their own parsers (hil.rerun, hil.plot)
+    if argv and argv[0] in ("rerun", "plot", "bench"):  # their own parsers (hil.rerun, hil.plot, hil.bench)
         import importlib
 
         return int(importlib.import_module(f"hil.{argv[0]}").main(argv[1:]))

@@ -20,6 +20,7 @@ from collections.abc import Sequence
 from typing import Any, Mapping
 
 from drivers import registry
+from hil.bench_config import BenchConfig, read_bench
 from hil.errors import ConfigError
 
 NAME_RE = _NAME_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
@@ -104,6 +105,8 @@ class RigConfig:
     #: the rig file's TOML text and the ``--set`` overrides applied to it (what a rerun needs)
     source: str = ""
     overrides: tuple[str, ...] = ()
+    #: ``[bench]``: what ``hil bench`` runs this rig on (``hil.bench_config``), or None
+    bench: BenchConfig | None = None
 
     @property
     def period_s(self) -> float:
@@ -395,10 +398,12 @@ def parse_config(data: Mapping[str, Any], path: str = "<config>") -> RigConfig:
             raise ConfigError(path, "scenario", "...", "no [scenario] table unless every device is simulated (sim://)")
     elif sim:
         raise ConfigError(path, "scenario", None, "a [scenario] table (the simulated world) since a device URL is sim://")
+    task_ends = task.end_s is not None or any(m.path.end_s is not None for m in motion)
+    bench = read_bench(path, top.table("bench"), choices, task_ends)
     top.done()
     cfg = RigConfig(path=path, name=name, rate_hz=rate_hz, devices=devices, force_axis=force, motion_axes=motion,
                     controller=chosen.name, controllers=choices, task=task, safety=safety, telemetry=telemetry,
-                    scenario=scenario, record_dir=record_dir, spin_fraction=spin_fraction, clock=clock)
+                    scenario=scenario, record_dir=record_dir, spin_fraction=spin_fraction, clock=clock, bench=bench)
     _check_clock(cfg)
     if scenario:
         _check_scenario(cfg)

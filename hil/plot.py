@@ -434,13 +434,17 @@ def plot_run(mcap_path: str | Path, out_path: str | Path | None = None, *,
 
 
 def plot_runs(paths: Sequence[str | Path], out: str | Path, labels: Sequence[str] | None = None,
-              *, size_px: tuple[int, int] = DEFAULT_SIZE_PX, dpi: float = DEFAULT_DPI) -> Path:
+              *, size_px: tuple[int, int] = DEFAULT_SIZE_PX, dpi: float = DEFAULT_DPI,
+              force: str = "f", title: str | None = None) -> Path:
     """Overlay several recordings: force and fd against time, position below.
 
     Args:
         paths: the recordings, one trace colour each.
         out: the PNG to write.
         labels: one legend label per recording; default each file's name.
+        force: the force column drawn: ``f`` (measured) or ``f_true`` (the plant's, in
+            simulation: what ``hil bench`` judges).
+        title: the figure's title; default the rigs, runs and controllers.
         size_px: picture (width, height), pixels.
         dpi: resolution, dots per inch.
 
@@ -466,7 +470,7 @@ def plot_runs(paths: Sequence[str | Path], out: str | Path, labels: Sequence[str
     ax_f, ax_x = fig.subplots(2, 1, sharex=True)
     colours = [f"C{i % 10}" for i in range(len(recs))]
     for rec, label, c in zip(recs, labels, colours):
-        _line(ax_f, rec, "f", label=f"{label}: f", color=c)
+        _line(ax_f, rec, force, label=f"{label}: {force}", color=c)
         _line(ax_f, rec, "fd", label=f"{label}: fd", color=c, linestyle="--", linewidth=0.8)
         _line(ax_x, rec, "x", MM_PER_M, label=f"{label}: x", color=c)
     ax_f.set_ylabel("force [N]")
@@ -476,7 +480,7 @@ def plot_runs(paths: Sequence[str | Path], out: str | Path, labels: Sequence[str
         ax.grid(True, alpha=0.3)
         ax.legend(**_LEGEND)
     rigs = sorted({r.rig for r in recs})
-    fig.suptitle(f"{', '.join(rigs)} · {len(recs)} runs · "
+    fig.suptitle(title if title is not None else f"{', '.join(rigs)} · {len(recs)} runs · "
                  + ", ".join(f"{lab} ({r.controller})" for lab, r in zip(labels, recs)))
     return _save(fig, o, dpi)
 
