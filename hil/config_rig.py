@@ -24,6 +24,7 @@ Decisions taken here:
 """
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import inspect
 import math
@@ -40,7 +41,7 @@ from hil.errors import ConfigError
 FORCE_INTERFACES = ("force.x", "force.y", "force.z")
 #: command interface -> what the controller must command
 COMMAND_KINDS = {"position": "position", "voltage": "position", "torque": "force"}
-PATH_SHAPES = ("line",)
+PATH_SHAPES = ("line", "sine", "points")
 
 
 @dataclass(frozen=True)
@@ -102,19 +103,35 @@ class ForceAxisConfig:
 
 @dataclass(frozen=True)
 class PathConfig:
-    """A motion axis's path: ``line`` moves ``length_m`` at ``speed_m_per_s`` from ``start_s``
-    (counted from the start of the approach), from where the axis stands; with
-    ``accel_m_per_s2`` it speeds up and slows down at that rate (a trapezoid, or a triangle when
-    the line is too short to reach the speed), else it starts and stops at once."""
+    """A motion axis's path, as a displacement from where the axis stands at the first tick.
+
+    Times count from the start of the approach; before ``start_s`` the axis holds still.
+
+    * ``line``: ``length_m`` at ``speed_m_per_s``; with ``accel_m_per_s2`` it speeds up and slows
+      down at that rate (a trapezoid, or a triangle when the line is too short to reach the
+      speed), else it starts and stops at once.
+    * ``sine``: ``amplitude_m * sin(2 pi tau / period_s)`` for ``cycles`` periods, then at rest
+      at 0 (a whole number of half periods ends where it began, so ``cycles`` is a multiple of
+      0.5); ``speed_m_per_s`` is its peak speed, ``2 pi amplitude / period``.
+    * ``points``: straight segments through ``points_m`` (displacements) at ``times_s`` (counted
+      from ``start_s``, the first 0 with displacement 0: a path starts where the axis stands);
+      ``speed_m_per_s`` is its fastest segment's speed. Two axes given the same ``times_s``
+      move together: a planar contour (seed 001's strokes) is one ``points`` path per axis.
+    """
 
     shape: str
     speed_m_per_s: float
     length_m: float
     start_s: float = 0.0
     accel_m_per_s2: float | None = None
+    amplitude_m: float = 0.0
+    period_s: float = 0.0
+    cycles: float = 0.0
+    times_s: tuple[float, ...] = ()
+    points_m: tuple[float, ...] = ()
 
     def _profile(self) -> tuple[float, float, float]:
-        """(peak speed m/s, time to reach it s, time at it s)."""
+        """(peak speed m/s, time to reach it s, time at it s) of a line."""
         length = abs(self.length_m)
         v = self.speed_m_per_s
         a = self.accel_m_per_s2
@@ -127,6 +144,10 @@ class PathConfig:
 
     @property
     def end_s(self) -> float:
+        if self.shape == "sine":
+            return self.start_s + self.cycles * self.period_s
+        if self.shape == "points":
+            return self.start_s + self.times_s[-1]
         _v, t_a, t_c = self._profile()
         return self.start_s + 2.0 * t_a + t_c
 
@@ -135,6 +156,16 @@ class PathConfig:
         tau = t_s - self.start_s
         if tau <= 0.0:
             return 0.0
+        if self.shape == "sine":
+            if tau >= self.cycles * self.period_s:
+                return 0.0
+            return self.amplitude_m * math.sin(2.0 * math.pi * tau / self.period_s)
+        if self.shape == "points":
+            ts, ps = self.times_s, self.points_m
+            if tau >= ts[-1]:
+                return ps[-1]
+            i = bisect.bisect_right(ts, tau) - 1
+            return ps[i] + (ps[i + 1] - ps[i]) * (tau - ts[i]) / (ts[i + 1] - ts[i])
         length = abs(self.length_m)
         v, t_a, t_c = self._profile()
         if t_a == 0.0:
@@ -364,14 +395,59 @@ def read_axes(path: str, t: Any, devices: Mapping[str, DeviceConfig]) -> tuple[F
             raise ConfigError(path, at.key("command"), str(cmd), f"an interface no other axis commands ({used[str(cmd)]} does)")
         used[str(cmd)] = at.key("command")
         pt = at.table("path", required=True)
-        shape = pt.string("shape", "line", PATH_SHAPES)
-        accel = pt.number("accel_m_per_s2", None, 0.0, 1.0e3, lo_open=True) if "accel_m_per_s2" in pt.data else None
-        p = PathConfig(shape, pt.number("speed_m_per_s", _required(), 0.0, 10.0, lo_open=True),
-                       pt.number("length_m", _required(), -10.0, 10.0), pt.number("start_s", 0.0, 0.0, 1.0e6), accel)
+        p = _read_path(path, pt)
         pt.done()
         at.done()
         motion.append(MotionAxisConfig(name, cmd, p))
     return force, tuple(motion)
+
+
+def _read_path(path: str, pt: Any) -> PathConfig:
+    """``[axes.<name>.path]`` of one shape (``PathConfig``); every key is the shape's own."""
+    shape = pt.string("shape", "line", PATH_SHAPES)
+    start = pt.number("start_s", 0.0, 0.0, 1.0e6)
+    if shape == "line":
+        accel = pt.number("accel_m_per_s2", None, 0.0, 1.0e3, lo_open=True) if "accel_m_per_s2" in pt.data else None
+        return PathConfig(shape, pt.number("speed_m_per_s", _required(), 0.0, 10.0, lo_open=True),
+                          pt.number("length_m", _required(), -10.0, 10.0), start, accel)
+    if shape == "sine":
+        amp = pt.number("amplitude_m", _required(), -10.0, 10.0)
+        period = pt.number("period_s", _required(), 1.0e-3, 1.0e6)
+        cycles = pt.number("cycles", _required(), 0.5, 1.0e6)
+        if abs(cycles * 2.0 - round(cycles * 2.0)) > 1e-9:
+            raise ConfigError(path, pt.key("cycles"), cycles, "a whole number of half periods (the path ends at rest where it began)")
+        speed = 2.0 * math.pi * abs(amp) / period
+        if speed > 10.0:
+            raise ConfigError(path, pt.key("amplitude_m"), amp, f"a peak speed 2 pi amplitude / period at most 10 m/s "
+                              f"(this one is {speed:.4g} m/s)")
+        return PathConfig(shape, speed, 0.0, start, amplitude_m=amp, period_s=period, cycles=cycles)
+    times = _number_list(path, pt, "times_s", 0.0, 1.0e6)
+    points = _number_list(path, pt, "points_m", -10.0, 10.0)
+    if len(times) != len(points) or len(times) < 2:
+        raise ConfigError(path, pt.key("points_m"), list(points), f"one displacement per time in times_s "
+                          f"({len(times)} given), at least two")
+    if times[0] != 0.0 or points[0] != 0.0:
+        raise ConfigError(path, pt.key("times_s"), list(times), "a first point at time 0 with displacement 0 "
+                          "(a path starts where the axis stands)")
+    speed = 0.0
+    for i in range(1, len(times)):
+        if not times[i] > times[i - 1]:
+            raise ConfigError(path, pt.key("times_s"), list(times), f"increasing times (entry {i}: {times[i]:g} s "
+                              f"after {times[i - 1]:g} s)")
+        speed = max(speed, abs(points[i] - points[i - 1]) / (times[i] - times[i - 1]))
+    if speed > 10.0:
+        raise ConfigError(path, pt.key("points_m"), list(points), f"segments at most 10 m/s (the fastest is {speed:.4g} m/s)")
+    return PathConfig(shape, speed, points[-1], start, times_s=times, points_m=points)
+
+
+def _number_list(path: str, pt: Any, key: str, lo: float, hi: float) -> tuple[float, ...]:
+    raw = pt._take(key, _required())
+    if not isinstance(raw, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in raw):
+        raise ConfigError(path, pt.key(key), raw, "a list of numbers")
+    for v in raw:
+        if not (math.isfinite(float(v)) and lo <= float(v) <= hi):
+            raise ConfigError(path, pt.key(key), raw, f"numbers in [{lo:g}, {hi:g}] (found {v!r})")
+    return tuple(float(v) for v in raw)
 
 
 def read_task(path: str, t: Any) -> TaskConfig:
