@@ -61,11 +61,25 @@ class MovingTargetController(Controller):
       ``sim_devices.plants_target``: settles on 1e4-5e4 N/m targets behind a 20 Hz axis and on
       1e5 N/m behind a 30 Hz one (decaying ringing behind 20 Hz); ``k_d = 5e-5`` limit-cycles on
       1e5 N/m.
-    * Stability bound (derived, quasi-static: the impedance settles faster than ``x_r``):
-      ``x_r`` obeys ``x_r+ = x_r + k_d (c - g x_r)`` with ``g = k k_e / (k + k_e) < k``, stable
-      for ``0 < k_d g < 2`` whatever ``k_e``; construction therefore requires ``k_d k < 2``.
-      The zero-order-hold impedance is stable in free space for any ``dt_s`` when ``b > 0``
-      (checked); in contact, the sampled loop through the unknown ``k_e`` is not checkable here.
+    * Stability bound (derived from eqs. 7-8, continuous time, ideal inner loop ``x_d = x``):
+      eq. 8 makes ``d x_r / dt = (k_d / lambda) eps``, and differentiating eq. 11 once gives the
+      force error's characteristic polynomial
+      ``m s^3 + b s^2 + (k + k_e) s + k k_e k_d / lambda``, which Routh-Hurwitz keeps stable iff
+      ``b (k + k_e) > m k k_e k_d / lambda``, i.e. ``k_d < lambda b (k + k_e) / (m k k_e)``. The
+      right side falls as ``k_e`` grows, towards ``lambda b / (m k)``; ``k_e`` is unknown (the
+      point of the method), so construction requires ``k_d < lambda b / (m k)``, the bound that
+      holds for every ``k_e``. (An earlier, quasi-static bound ``k_d k < 2`` let ``k_d`` reach
+      ~8x past it: ``k_d = 2.5e-4`` gave 8.5 N of error at ``k_e = 1e4`` N/m and 103 N at 5e4
+      on an ideal axis; tests/test_moving_target.py shows both sides of the bound.) The default
+      ``k_d = 2e-5`` sits 15x below the bound (``3e-4`` m/N with the default m, b, k at 1 kHz).
+      The bound is necessary, not sufficient: eq. 8's one-period delay and the sampled contact
+      loop eat phase the continuous analysis does not see. Measured on an ideal axis at 1 kHz with
+      the default m, b, k (bisection on a growing error, /tmp scripts, not a test): the sampled
+      boundary is 4.6e-4, 2.5e-4, 2.3e-4, 2.1e-4, 1.8e-4, 1.1e-4 m/N at k_e = 1e3, 1e4, 3e4, 1e5,
+      2e5, 4e5 N/m (0.77 down to 0.36 of the continuous bound), and at 1e6 N/m the sampled
+      impedance rings for any k_d (a limit of the rate against ``sqrt((k + k_e) / m)``, not of
+      eq. 8). A stricter check would need ``k_e``, which the method does not know.
+      The zero-order-hold impedance is stable in free space for any ``dt_s`` when ``b > 0``.
 
     Signals: ``x_r_m`` (eq. 8), ``x_cmd_m`` and ``v_cmd_mps`` (eq. 7's state), ``eps_N``
     (``f_d - f_e`` of this period).
@@ -105,9 +119,12 @@ class MovingTargetController(Controller):
                              why="b = 0 leaves the sampled impedance undamped")
         self.k = check_range("k", k, 0.0, MAX_STIFFNESS_N_PER_M, lo_open=True,
                              why="eq. 8 acts through k; k = 0 cuts it off")
+        bound = self.dt_s * self.b / (self.m * self.k)
         self.kd_m_per_N = check_range(
-            "kd_m_per_N", kd_m_per_N, 0.0, 2.0 / self.k, lo_open=True, hi_open=True,
-            why=f"reference loop stable for any k_e only if kd_m_per_N * k < 2, with k = {self.k:g} N/m",
+            "kd_m_per_N", kd_m_per_N, 0.0, bound, lo_open=True, hi_open=True,
+            why=(f"eqs. 7-8 are stable for every target stiffness only if kd_m_per_N < dt_s b / (m k) = "
+                 f"{bound:.4g} m/N (dt_s = {self.dt_s:g} s, b = {self.b:g} N s/m, m = {self.m:g} kg, "
+                 f"k = {self.k:g} N/m)"),
         )
         self._imp = ImpedanceFilter(self.dt_s, self.m, self.b, self.k)
         self.x_r_m = 0.0

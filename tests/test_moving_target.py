@@ -127,7 +127,8 @@ def test_signals_and_defaults():
 @pytest.mark.parametrize(
     ("kwargs", "fragment"),
     [
-        ({"kd_m_per_N": 2e-3}, "kd_m_per_N = 0.002"),  # k_d k = 2: the bound
+        ({"kd_m_per_N": 2e-3}, "kd_m_per_N = 0.002"),  # k_d k = 2: the old quasi-static bound
+        ({"kd_m_per_N": 3e-4}, "kd_m_per_N = 0.0003"),  # dt b / (m k) with the defaults: the bound
         ({"kd_m_per_N": 0.0}, "kd_m_per_N = 0.0"),
         ({"k": 0.0}, "k = 0.0"),
         ({"b": 0.0}, "b = 0.0"),
@@ -165,3 +166,45 @@ def test_target_plant_is_a_compressive_only_spring_on_a_moving_rest_position():
     assert f == pytest.approx(0.0, abs=1e-9)
     f, _ = plant.step(0.0)  # pulled back off the target: no tension
     assert f == 0.0
+
+
+def _error_grows(kd_m_per_N: float, k_e: float, seconds: float = 4.0) -> tuple[float, float]:
+    """(max |eps| over the run's second quarter, over its last quarter) on a stationary target."""
+    c = MovingTargetController(0.001)
+    c.kd_m_per_N = kd_m_per_N  # past the construction check on purpose: the other side of the bound
+    dt = c.dt_s
+    plant = TargetPlant(dt_s=dt, target=ConstantSpeedTarget(), axis=LagAxis(bandwidth_hz=math.inf),
+                        stiffness_N_per_m=k_e, seed=3)
+    f, x = plant.read_N(), plant.axis.x_m
+    c.reset(Observation(0.0, f, x, FD_N, 0.0))
+    n = round(seconds / dt)
+    eps = np.empty(n)
+    for i in range(n):
+        f, x = plant.step(c.step(Observation(i * dt, f, x, FD_N, 0.0)).x_cmd_m)
+        eps[i] = FD_N - plant.f_contact_N
+    q = n // 4
+    return float(np.max(np.abs(eps[q:2 * q]))), float(np.max(np.abs(eps[-q:])))
+
+
+def test_kd_bound_holds_for_every_target_stiffness_and_is_refused_at_it():
+    bound = 0.001 * 300.0 / (1.0 * 1000.0)  # dt b / (m k), the limit of dt b (k + k_e) / (m k k_e)
+    MovingTargetController(0.001, kd_m_per_N=0.99 * bound)
+    with pytest.raises(ValueError, match=r"dt_s b / \(m k\) = 0.0003 m/N"):
+        MovingTargetController(0.001, kd_m_per_N=bound)
+    # the bound scales with b / (m k): a stiffer impedance allows less
+    with pytest.raises(ValueError, match="kd_m_per_N"):
+        MovingTargetController(0.001, k=4000.0, kd_m_per_N=1e-4)
+
+
+@pytest.mark.parametrize("k_e", [1.0e4, 5.0e4])
+def test_past_the_continuous_bound_the_force_error_grows(k_e: float) -> None:
+    # eqs. 7-8 in continuous time: stable iff k_d < dt b (k + k_e) / (m k k_e); just past it, it rings up
+    kd = 1.05 * 0.001 * 300.0 * (1000.0 + k_e) / (1000.0 * k_e)
+    early, late = _error_grows(kd, k_e)
+    assert late > early > 0.0
+
+
+@pytest.mark.parametrize("k_e", [1.0e4, 1.0e5])
+def test_half_the_bound_settles(k_e: float) -> None:
+    early, late = _error_grows(0.5 * 0.001 * 300.0 / 1000.0, k_e)
+    assert late < 1e-3 * early
