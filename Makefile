@@ -5,7 +5,7 @@ VENV   := .venv
 STAMP  := $(VENV)/.installed-stamp
 RIG    ?= deploy/rigs/default.toml
 
-.PHONY: run test perf clean
+.PHONY: run test perf bench clean
 
 $(STAMP): pyproject.toml
 	@test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
@@ -21,5 +21,8 @@ test: $(STAMP)
 perf: $(STAMP)
 	$(VENV)/bin/hil perf loop --rates 500,1000 --seconds 10
 
+bench: $(STAMP)
+	$(VENV)/bin/hil bench --out bench --json bench/rows.json
+
 clean:
-	rm -rf $(VENV) runs .pytest_cache
+	rm -rf $(VENV) runs bench .pytest_cache
