@@ -16,6 +16,7 @@
     hil probe URL [--samples N]
     hil perf loop [--rates 500,1000] [--seconds S] [--json FILE] [--rig RIG.toml] [--foxglove]
     hil perf controllers [--json FILE]
+    hil perf lockstep [--rig RIG.toml] [--seconds S] [--json FILE]
 
 ``hil run`` never ends in a traceback: a config error is exit 2 with the key named, and anything
 unforeseen is exit 1 with one line naming the exception (the safe stop has run by then: every
@@ -119,10 +120,12 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--duration", type=_positive, default=None, metavar="S")
 
     pf = sub.add_parser("perf", help="benchmarks")
-    pf.add_argument("what", choices=["loop", "controllers"],
-                    help="loop: bare reference loop vs the rig's loop in real time; controllers: step cost per period")
+    pf.add_argument("what", choices=["loop", "controllers", "lockstep"],
+                    help="loop: bare reference loop vs the rig's loop in real time; controllers: step cost per period; "
+                         "lockstep: the rig's speed in lockstep with recording, as a multiple of real time")
     pf.add_argument("--rates", default="500,1000", help="comma-separated rates, Hz")
-    pf.add_argument("--seconds", type=_positive, default=10.0, help="seconds per loop and rate")
+    pf.add_argument("--seconds", type=_positive, default=None,
+                    help="loop: seconds per loop and rate (default 10); lockstep: simulated seconds (default 20)")
     pf.add_argument("--json", default=None, metavar="FILE", help="also write the figures as JSON")
     pf.add_argument("--rig", default=DEFAULT_RIG, help="rig config to measure")
     pf.add_argument("--foxglove", action="store_true",
@@ -208,6 +211,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             from hil.perf_controllers import perf_controllers
 
             return perf_controllers(args.json)
+        if args.cmd == "perf" and args.what == "lockstep":
+            from hil.perf_lockstep import DEFAULT_SECONDS, perf_lockstep
+
+            try:
+                return perf_lockstep(args.rig, args.seconds or DEFAULT_SECONDS, args.json)
+            except RuntimeError as err:  # a run that ended in a fault measured nothing: say so, no traceback
+                print(f"hil perf lockstep: {err}", file=sys.stderr)
+                return 1
         if args.cmd == "perf":
             from hil.perf import perf_loop
 
@@ -216,7 +227,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             except ValueError:
                 print(f"hil perf: --rates {args.rates!r}: expected comma-separated numbers such as 500,1000", file=sys.stderr)
                 return 2
-            return perf_loop(args.rig, rates, args.seconds, args.json, foxglove=args.foxglove)
+            return perf_loop(args.rig, rates, args.seconds or 10.0, args.json, foxglove=args.foxglove)
     except ConfigError as err:
         print(f"hil: config error: {err}", file=sys.stderr)
         return 2

@@ -7,7 +7,9 @@ File layout (opens as is in Foxglove and PlotJuggler):
   as a number, with its unit in the title and description where the name carries one (a unit
   suffix such as ``_s``, ``_N``, ``_us``, or a well-known runtime field such as ``f``).
   A non-finite value (NaN, inf) is written as ``null``: JSON has no NaN and Foxglove's parser
-  rejects the whole message otherwise, so a gap in the plot is the honest rendering.
+  rejects the whole message otherwise, so a gap in the plot is the honest rendering. Numbers are
+  written as orjson writes them (the shortest text that reads back as the same float: ``1e-05``
+  is ``0.00001``), by the recorder, the zenoh rows and the Foxglove view alike (``number_texts``).
 - channel ``/stats``: JSON objects of loop statistics (about 1 Hz), schema ``hil.Stats``.
 - channel ``/event``: JSON objects of events, schema ``hil.Event``.
 - metadata record ``hil``: rig, controller, fields (JSON list), start time (ns since the Unix
@@ -34,6 +36,16 @@ The mcap ``Writer`` writes into an in-memory sink; only the recorder touches the
 flush points, with explicit offsets. So the recorder always knows the offset of the last
 complete chunk on disk, and a failed write leaves nothing behind in a Python buffer that a
 later flush or close could append at the wrong place.
+
+Decisions taken here (issue 10, lockstep speed):
+
+* A sample's JSON is one orjson dump of the row, split at its commas and put into a per-run
+  ``%`` template of the keys (about 1.5 µs a row, a third of ``repr`` per value); orjson is a
+  dependency for it. Messages and events stay on ``json`` (a handful a second).
+* The samples of one ``write_samples`` go into the chunk in one batch
+  (``hil.mcap_batch.BatchAppender``: the same bytes as ``Writer.add_message`` one by one, at a
+  seventh of the cost: about 1 µs a message), or one by one where the installed mcap keeps its
+  writer differently.
 """
 from __future__ import annotations
 
@@ -48,11 +60,13 @@ import types
 from collections.abc import Iterator, Mapping, Sequence
 from typing import Any, Self
 
+import orjson
 from mcap.exceptions import EndOfFile
 from mcap.reader import NonSeekingReader
 from mcap.records import Channel, Message, Schema
 from mcap.writer import CompressionType, Writer
 
+from hil.mcap_batch import BatchAppender
 from hil.recover import DataIndex
 
 FLUSH_PERIOD_S = 1.0
@@ -119,11 +133,24 @@ def encode_json(d: Any) -> bytes:
         return json.dumps(_finite_or_none(d), separators=(",", ":")).encode()
 
 
+def _number_bytes(row: Sequence[float]) -> list[bytes]:
+    """The JSON text of each value of a sample, as bytes (``number_texts``)."""
+    try:
+        # orjson writes the shortest text that reads back as the same float, and null for NaN
+        # and infinities; no value's text holds a comma, so the array's split is the values
+        text = orjson.dumps(row)
+    except TypeError:  # a value orjson does not take as it is (a numpy scalar): as floats
+        text = orjson.dumps([float(v) for v in row])
+    return text[1:-1].split(b",") if len(row) else []
+
+
 def number_texts(row: Sequence[float]) -> tuple[str, ...]:
-    """The JSON text of each value of a sample: shortest round-trip repr, ``null`` if not finite.
+    """The JSON text of each value of a sample: the shortest text that reads back as the same
+    float (orjson's), ``null`` if not finite.
 
     The sidecar computes this once per sample and hands it to both the recorder and the
-    publisher, because float formatting is most of the cost of either encoding.
+    publisher, because float formatting is most of the cost of either encoding. The recorder's
+    own encoding of a row (without texts) is byte-for-byte the same.
 
     Args:
         row: one sample.
@@ -131,10 +158,7 @@ def number_texts(row: Sequence[float]) -> tuple[str, ...]:
     Returns:
         One JSON number (or ``null``) per value.
     """
-    # sum() is finite iff every value is (barring overflow, which only costs the slow path).
-    if math.isfinite(sum(row)):
-        return tuple(map(repr, row))
-    return tuple(repr(v) if math.isfinite(v) else "null" for v in row)
+    return tuple(b.decode() for b in _number_bytes(row))
 
 
 def field_unit(name: str) -> str | None:
@@ -249,11 +273,11 @@ class McapRecorder:
         self.path = path
         self.fields = fields
         self._n = len(fields)
-        # One %-template per row: a single C-level format call is the cheapest JSON encoder here.
-        # repr() of a finite float is valid JSON and round-trips exactly.
+        # One %-template per row, filled with orjson's texts of the values (_number_bytes): one
+        # C-level dump and one C-level format per row, the cheapest JSON encoder measured here.
         keys = [json.dumps(f).replace("%", "%%") for f in fields]
-        self._template = "{" + ",".join(f"{k}:%r" for k in keys) + "}"
         self._text_template = "{" + ",".join(f"{k}:%s" for k in keys) + "}"
+        self._bytes_template = self._text_template.encode()
         self.failure: str | None = None
         self.failure_errno: int | None = None
         self.samples_written = 0
@@ -272,6 +296,8 @@ class McapRecorder:
         try:
             self._writer = Writer(self._sink, chunk_size=CHUNK_SIZE_BYTES,
                                   compression=CompressionType.ZSTD)
+            # samples go into the chunk a batch at a time; None: mcap's add_message, one by one
+            self._batch = BatchAppender.for_writer(self._writer, CHUNK_SIZE_BYTES)
             self._start(rig, controller, metadata)
             if rerun:
                 self._rerun(rerun)
@@ -386,9 +412,7 @@ class McapRecorder:
                         f"complete chunk, and was {state}")
 
     def _encode(self, row: Sequence[float]) -> bytes:
-        if math.isfinite(sum(row)):
-            return (self._template % tuple(row)).encode()
-        return (self._text_template % number_texts(row)).encode()
+        return self._bytes_template % tuple(_number_bytes(row))
 
     def write_samples(self, rows: Sequence[Sequence[float]], t0_ns: int,
                       texts: Sequence[Sequence[str]] | None = None) -> None:
@@ -412,10 +436,10 @@ class McapRecorder:
             raise ValueError(f"recorder {self.path} is finished: cannot write samples")
         if texts is not None and len(texts) != len(rows):
             raise ValueError(f"write_samples got {len(texts)} texts for {len(rows)} rows")
-        add = self._writer.add_message
         channel = self._tele
         seq = self._seq
         t = None
+        batch: list[tuple[int, int, bytes]] = []
         try:
             for k, row in enumerate(rows):
                 if len(row) != self._n:
@@ -426,8 +450,15 @@ class McapRecorder:
                 seq += 1
                 data = (self._encode(row) if texts is None
                         else (self._text_template % tuple(texts[k])).encode())
-                add(channel, log_time, data, log_time, seq)
+                batch.append((log_time, seq, data))
         finally:
+            # the rows before a bad one are written, as when they went in one by one
+            if self._batch is not None:
+                self._batch.add(channel, batch)
+            else:
+                add = self._writer.add_message
+                for log_time, s, data in batch:
+                    add(channel, log_time, data, log_time, s)
             self.samples_written += seq - self._seq
             self._seq = seq
         if t is None:

@@ -93,7 +93,8 @@ def run(
 
     ``record_path``: "" for the default ``runs/<rig>-<timestamp>.mcap``, None for no recording;
     an existing path is refused (``ConfigError``): recordings are never overwritten.
-    ``report``, if given, receives the loop's timing figures (for ``hil perf``).
+    ``report``, if given, receives the loop's timing figures (for ``hil perf``; ``loop_wall_s`` and
+    ``loop_cpu_s`` are the wall and CPU time of the ticks alone, s).
     ``reset_faults``: reset a drive found in FAULT at bring-up (each reset recorded); without it
     such a drive is refused. ``faults``: simulated faults to fire (``hil run --fault``).
     ``command_script``: (loop time s, verb, args) applied at those ticks as if they had come through
@@ -340,12 +341,16 @@ class _Run:
                      "t0_epoch_ns": time.time_ns()})  # sample time 0, for log times
         _notify("ready", f"{cfg.name}: running at {cfg.rate_hz:g} Hz")
         rig.start_loop()
+        wall0, cpu0 = time.perf_counter(), time.process_time()
         result = loop.run()
+        # the ticks alone, for `hil perf lockstep`: wall time, and this process's CPU time
+        loop_wall_s, loop_cpu_s = time.perf_counter() - wall0, time.process_time() - cpu0
         _notify("stopping", f"{cfg.name}: {result.final_mode}")
         if self.report is not None:
             self.report.update(ticks=clock.ticks, misses=clock.misses, period_s=clock.period_s,
                                lateness_us=clock.lateness.summary(), exec_us=clock.execution.summary(),
-                               final_mode=result.final_mode, fault=result.fault, realtime=granted)
+                               final_mode=result.final_mode, fault=result.fault, realtime=granted,
+                               loop_wall_s=loop_wall_s, loop_cpu_s=loop_cpu_s)
         status = EXIT_OK
         found = rig.disable()
         drive = cfg.force_axis.command.device

@@ -133,7 +133,8 @@ class BytePipeEnd:
             PeerClosedError: if the other end is closed and every byte it wrote has been read.
         """
         with self._lock:
-            self._check_open()
+            if not self._open:
+                self._check_open()  # raises
             n = len(self._rx.buf)
             if n == 0 and self._rx.writer_closed:
                 raise self._peer_gone()
@@ -159,10 +160,15 @@ class BytePipeEnd:
         if size < 0:
             raise ValueError(f"{self._label()}: read size = {size}: expected an int >= 0 (bytes)")
         with self._lock:
-            self._check_open()
+            if not self._open:
+                self._check_open()  # raises
             buf = self._rx.buf
             if not buf and self._rx.writer_closed:
                 raise self._peer_gone()
+            if size >= len(buf):  # the usual case: everything waiting, without a slice's copy
+                data = bytes(buf)
+                buf.clear()
+                return data
             data = bytes(buf[:size])
             del buf[:size]
             return data
@@ -184,13 +190,17 @@ class BytePipeEnd:
             serial.SerialTimeoutException: on the host end, if the bytes do not fit (nothing is
                 written).
         """
-        try:
-            chunk = memoryview(data).cast("B")
-        except TypeError:
-            raise TypeError(f"{self._label()}: write({type(data).__name__}): expected bytes-like data "
-                            f"(bytes, bytearray, memoryview)") from None
+        if type(data) is bytes:  # a twin's frame or a driver's command: bytes already, 1000 a second
+            chunk: bytes | memoryview = data
+        else:
+            try:
+                chunk = memoryview(data).cast("B")
+            except TypeError:
+                raise TypeError(f"{self._label()}: write({type(data).__name__}): expected bytes-like data "
+                                f"(bytes, bytearray, memoryview)") from None
         with self._lock:
-            self._check_open()
+            if not self._open:
+                self._check_open()  # raises
             if self._rx.writer_closed:  # the peer's close marks the direction it wrote, our rx
                 raise self._peer_gone()
             buf = self._tx.buf
@@ -202,7 +212,9 @@ class BytePipeEnd:
                         f"{self._label()}: write of {n} bytes does not fit: {len(buf)} of {self.capacity_bytes} "
                         f"bytes are still unread by the device end (is the twin being serviced?)")
                 n = max(room, 0)
-            buf += chunk[:n]
+                buf += chunk[:n]
+                return n
+            buf += chunk
             return n
 
     def reset_input_buffer(self) -> None:

@@ -41,6 +41,9 @@ Decisions taken here (they are the twin's, not the standard's):
 * ``cycle()`` latches the inputs from ``position_actual_m`` as the simulation set it before the
   call, so position actual lags the command by one period (more with the tick order read ->
   write -> cycle: a command written at tick k is read back at tick k + 2).
+* ``cycle()`` sends the statusword ``Cia402Device.step`` returned unless the cycle then changed
+  the drive's state or flags (a following error, a limit), when it asks the device again: the
+  same word, without computing it twice 1000 times a second (issue 10, lockstep speed).
 """
 from __future__ import annotations
 
@@ -146,6 +149,13 @@ class CspSlaveTwin:
         self._last_output_t_s: float | None = None
         self._inputs = ecat.pack_inputs(0, 0)
         self._od = self._build_od(round(following_error_window_m * counts_per_m))
+        # the entries cycle() reads 1000 times a second, held directly (sdo_write changes an
+        # entry's value in place, never the entry)
+        self._mode_entry = self._od[(p402.OBJ_MODES_OF_OPERATION, 0)]
+        self._window_entry = self._od[(p402.OBJ_FOLLOWING_ERROR_WINDOW, 0)]
+        self._limit_lo_entry = self._od[(p402.OBJ_SOFTWARE_POSITION_LIMIT, 1)]
+        self._limit_hi_entry = self._od[(p402.OBJ_SOFTWARE_POSITION_LIMIT, 2)]
+        self._max_speed_entry = self._od[(p402.OBJ_MAX_MOTOR_SPEED, 0)]
         self._dynamic: dict[tuple[int, int], Callable[[], int]] = {
             (p402.OBJ_ERROR_CODE, 0): lambda: self.device.error_code,
             (p402.OBJ_CONTROLWORD, 0): lambda: self.device.controlword,
@@ -326,18 +336,21 @@ class CspSlaveTwin:
                 self._al_state, self._al_error, self._al_status = ecat.SAFEOP_STATE, True, ecat.AL_STATUS_SM_WATCHDOG
         applied = self._al_state == ecat.OP_STATE
         controlword: int | None = None
-        if applied:
-            controlword, self._target_counts = ecat.unpack_outputs(self._rx_buffer)
+        if applied:  # the buffer always holds RXPDO_SIZE bytes (pd_write checks them)
+            controlword, self._target_counts = ecat.RXPDO_STRUCT.unpack(self._rx_buffer)
         self._new_outputs = False
         device = self.device
         before = device.state
-        device.step(controlword, t_s)
-        if not applied and device.state is before:
+        flags = (device.internal_limit, device.following_error)
+        word = device.step(controlword, t_s)  # the statusword after the cycle, with these flags
+        stepped = device.state
+        if not applied and stepped is before:
             device.communication_lost(_FAULT_COMMUNICATION_LOST)
         self._limited = False
-        if device.follows and self._mode() == p402.CSP:
+        mode = int(self._mode_entry.value)
+        if device.follows and mode == p402.CSP:
             demand_m = self._limit_demand(t_s) / self._counts_per_m
-            window_m = int(self._od[(p402.OBJ_FOLLOWING_ERROR_WINDOW, 0)].value) / self._counts_per_m
+            window_m = int(self._window_entry.value) / self._counts_per_m
             if abs(demand_m - self.position_actual_m) > window_m:
                 device.fault(FOLLOWING_ERROR_CODE)
                 self.position_demand_m = self.position_actual_m
@@ -348,7 +361,13 @@ class CspSlaveTwin:
             self._prev_demand = (None, t_s)  # a drive enabled again starts its speed limit afresh
         self._update_flags()
         if self._al_state in (ecat.SAFEOP_STATE, ecat.OP_STATE):
-            self._inputs = ecat.pack_inputs(self._statusword(), self._actual_counts())
+            # the word step() returned holds unless the cycle changed the state or a flag since
+            # (the device's statusword costs about 1 µs; this runs 1000 times a second)
+            if device.state is not stepped or (device.internal_limit, device.following_error) != flags:
+                word = device.statusword
+            if mode != p402.CSP:
+                word &= ~p402.SW_DRIVE_FOLLOWS_COMMAND  # as _statusword(): bit 12 in CSx only
+            self._inputs = ecat.TXPDO_STRUCT.pack(word, self._actual_counts())  # both in range by construction
 
     def _limit_demand(self, t_s: float) -> int:
         """The target as the drive lets it through.
@@ -363,11 +382,11 @@ class CspSlaveTwin:
         trips if the command runs away for real.
         """
         target = self._target_counts
-        lo = int(self._od[(p402.OBJ_SOFTWARE_POSITION_LIMIT, 1)].value)
-        hi = int(self._od[(p402.OBJ_SOFTWARE_POSITION_LIMIT, 2)].value)
+        lo = int(self._limit_lo_entry.value)
+        hi = int(self._limit_hi_entry.value)
         if lo < hi and not lo <= target <= hi:
             target, self._limited = min(max(target, lo), hi), True
-        vmax = int(self._od[(p402.OBJ_MAX_MOTOR_SPEED, 0)].value)
+        vmax = int(self._max_speed_entry.value)
         prev, t_prev = self._prev_demand
         if vmax > 0 and prev is not None and target != prev:
             step = vmax * max(t_s - t_prev, 1e-4)
@@ -490,7 +509,7 @@ class CspSlaveTwin:
         return ecat.SDO_ABORT_NO_OBJECT
 
     def _mode(self) -> int:
-        return int(self._od[(p402.OBJ_MODES_OF_OPERATION, 0)].value)
+        return int(self._mode_entry.value)
 
     def _actual_counts(self) -> int:
         return max(ecat.I32_MIN, min(ecat.I32_MAX, round(self.position_actual_m * self._counts_per_m)))

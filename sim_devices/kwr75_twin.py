@@ -126,7 +126,8 @@ class Kwr75Twin(SerialTwin):
         Raises:
             RuntimeError: if the twin is not open.
         """
-        self._check_open()
+        if not self._port.is_open:
+            self._check_open()  # raises
         self._receive()
         buf = self._cmd
         while buf:
@@ -154,10 +155,11 @@ class Kwr75Twin(SerialTwin):
             ValueError: unless six values are given.
             RuntimeError: if the twin is not open.
         """
-        self._check_open()
+        if not self._port.is_open:  # checked inline: this runs 1000 times a second
+            self._check_open()  # raises
         if len(wrench_N_Nm) != 6:
             raise ValueError(f"wrench has {len(wrench_N_Nm)} values: expected 6 (Fx Fy Fz Mx My Mz)")
-        self._last_N_Nm = tuple(float(v) for v in wrench_N_Nm)
+        self._last_N_Nm = tuple(map(float, wrench_N_Nm))
         if not self._streaming:
             return
         if self._drop:
@@ -204,7 +206,9 @@ class Kwr75Twin(SerialTwin):
 
     def _send_frame(self, code: int) -> None:
         g = protocol.KGF_TO_N
-        kgf = [v / g + o for v, o in zip(self._last_N_Nm, self.offset_kgf)]
+        a, b, c, d, e, f = self._last_N_Nm
+        oa, ob, oc, od, oe, of = self.offset_kgf
+        kgf = [a / g + oa, b / g + ob, c / g + oc, d / g + od, e / g + oe, f / g + of]  # unrolled: 1000 frames/s
         if self._corrupt_next:
             kgf[0] = math.nan
             self._corrupt_next = False

@@ -94,6 +94,8 @@ _BAD_BITS = ((p402.SW_FOLLOWING_ERROR, "following error (statusword bit 13)"),
              (p402.SW_INTERNAL_LIMIT, "internal limit active (statusword bit 11: a position, speed or torque limit "
                                       "in the drive clamps the command)"))
 _BAD_MASK = p402.SW_FOLLOWING_ERROR | p402.SW_INTERNAL_LIMIT
+# compared by identity in read(): a State in a set is hashed by Enum.__hash__, in Python
+_OPERATION_ENABLED = p402.State.OPERATION_ENABLED
 _QUICK_STOPPING = frozenset({p402.State.OPERATION_ENABLED, p402.State.QUICK_STOP_ACTIVE})
 
 
@@ -391,10 +393,10 @@ class CspAxisDriver:
             state = p402.decode_statusword(statusword)
         except (struct.error, ValueError) as err:
             raise ProtocolError(f"inputs {data.hex(' ')}: {err}", device=self._device) from err
+        if state is _OPERATION_ENABLED and not statusword & _BAD_MASK:  # the per-tick path first
+            return AxisSample(counts / self._counts_per_m, counts, statusword, state, wkc)
         if state in p402.FAULT_STATES:
             raise self._fault_error(state, statusword)
-        if state is p402.State.OPERATION_ENABLED and not statusword & _BAD_MASK:
-            return AxisSample(counts / self._counts_per_m, counts, statusword, state, wkc)
         return AxisSample(counts / self._counts_per_m, counts, statusword, state, wkc,
                           self._problem(state, statusword), state is p402.State.OPERATION_ENABLED)
 

@@ -93,9 +93,10 @@ class Kwr75Device(Device):
         if s is None:
             return Reading(dict(self._last), fresh=False)
         w = s.wrench
-        self._last = {"force.x": w[0], "force.y": w[1], "force.z": w[2],
-                      "torque.x": w[3], "torque.y": w[4], "torque.z": w[5]}
-        return Reading(dict(self._last))
+        # the fresh reading holds the dict itself (readings are read-only); a stale one a copy
+        self._last = last = {"force.x": w[0], "force.y": w[1], "force.z": w[2],
+                             "torque.x": w[3], "torque.y": w[4], "torque.z": w[5]}
+        return Reading(last)
 
     def _deactivate(self, wait_cycle: WaitCycle) -> list[Any]:
         self.driver.stop()

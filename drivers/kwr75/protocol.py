@@ -58,6 +58,8 @@ OVERLOAD_FACTOR = 3.0
 """The manual's overload rating, 300 % of the range; beyond it a value cannot be real."""
 
 _PAYLOAD = struct.Struct("<6f")
+_FRAME = struct.Struct("<BB6f2s")  # code, ID, payload, terminator: FRAME_LEN bytes
+_FRAME_FIELDS = struct.Struct("<BB6fBB")  # the same, every byte a field (FrameParser._feed_aligned)
 _FRAME_CODES = (CODE_STREAM, CODE_ONCE)
 _CR = TERMINATOR[0]
 _LF = TERMINATOR[1]
@@ -152,10 +154,10 @@ def encode_frame(wrench_kgf: Sequence[float], code: int = CODE_STREAM) -> bytes:
     if len(wrench_kgf) != 6:
         raise ValueError(f"KWR75 wrench has {len(wrench_kgf)} values: expected 6 (Fx Fy Fz Mx My Mz)")
     try:
-        payload = _PAYLOAD.pack(*wrench_kgf)
+        # the whole frame in one pack: a twin sends 1000 a second
+        return _FRAME.pack(code, ID_BYTE, *wrench_kgf, TERMINATOR)
     except (OverflowError, struct.error) as err:
         raise ValueError(f"KWR75 wrench {tuple(wrench_kgf)!r} cannot be packed as float32: {err}") from err
-    return bytes((code, ID_BYTE)) + payload + TERMINATOR
 
 
 def decode_frame(frame: bytes | bytearray | memoryview) -> tuple[float, ...]:
@@ -247,6 +249,10 @@ class FrameParser:
             Mx My Mz in kgf*m.
         """
         buf = self._buf
+        if not buf and len(chunk) % FRAME_LEN == 0 and chunk:
+            aligned = self._feed_aligned(chunk)
+            if aligned is not None:
+                return aligned
         buf += chunk
         self.bytes_in += len(chunk)
         n = len(buf)
@@ -282,6 +288,29 @@ class FrameParser:
         if i:
             del buf[:i]
         self.frames_ok += len(out)
+        return out
+
+    def _feed_aligned(self, chunk: bytes | bytearray | memoryview) -> list[tuple[float, ...]] | None:
+        """The frames of a chunk of whole frames, all well framed and within the overload, with
+        nothing held back: what ``feed`` returns for it, in one ``iter_unpack``. None (nothing
+        counted) when any frame is not so: ``feed`` then takes the chunk byte by byte.
+
+        This is the stream of a healthy sensor read every tick; ``feed``'s own loop costs about
+        twice as much per frame.
+        """
+        l0, l1, l2, l3, l4, l5 = self._limits
+        out: list[tuple[float, ...]] = []
+        code = 0
+        for code, ident, fx, fy, fz, mx, my, mz, cr, lf in _FRAME_FIELDS.iter_unpack(chunk):
+            # NaN fails every comparison, so this also rejects non-finite values.
+            if not (ident == ID_BYTE and (code == CODE_STREAM or code == CODE_ONCE) and cr == _CR and lf == _LF
+                    and -l0 <= fx <= l0 and -l1 <= fy <= l1 and -l2 <= fz <= l2
+                    and -l3 <= mx <= l3 and -l4 <= my <= l4 and -l5 <= mz <= l5):
+                return None
+            out.append((fx, fy, fz, mx, my, mz))
+        self.bytes_in += len(chunk)
+        self.frames_ok += len(out)
+        self.last_code = code
         return out
 
     def _next_start(self, pos: int) -> int:
