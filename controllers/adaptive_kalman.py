@@ -233,6 +233,11 @@ class AdaptiveKalmanController(Controller):
         self._x_prev_m = x_m
         self._fd_prev_N = fd_N
 
+    @property
+    def tool_weight_N(self) -> float:
+        """The ``D g`` term along the axis, N: with a tool mass this law takes the raw wrench."""
+        return self.gravity_comp_N
+
     def reset(self, obs: Observation) -> None:
         """Start the filter at the compensated reading (rate 0, ``P = p0 I``), ``f(0)`` at ``obs.x_m``."""
         self._zero_state(obs.f_N + self.gravity_comp_N, obs.x_m, obs.fd_N)

@@ -83,6 +83,17 @@ class Controller(ABC):
         """Current values of ``signal_names``, same order."""
         return ()
 
+    @property
+    def tool_weight_N(self) -> float:
+        """The tool's weight along the axis this controller removes from the raw wrench itself, N.
+
+        0 (the default): the controller takes ``Observation.f_N`` as the contact force, which the
+        runtime has tared or gravity-compensated. Non-zero (seed 001's Kalman filter, eqs. 2-3):
+        the runtime passes it the reading *before* the rig's ``gravity_N`` is removed, and the
+        config checks that both are the same weight (``hil.config``).
+        """
+        return 0.0
+
 
 def check_range(
     name: str,

@@ -9,8 +9,10 @@ One place does it, for every sensor kind: drivers only convert units. In order:
    sensor reads compression positive along the axis);
 3. **tool gravity** (tare off only): the tool's weight along the axis, ``gravity_N``, removed.
 
-A controller that estimates gravity from the raw wrench itself (seed 001's Kalman filter) runs on
-a rig with ``tare = false`` and ``gravity_N = 0``: it then gets the raw wrench along the axis.
+A controller that removes the tool's weight from the raw wrench itself (seed 001's Kalman filter,
+``Controller.tool_weight_N``) runs on a rig with ``tare = false`` and ``gravity_N`` the same weight
+(``hil.config`` checks both): the supervisor, the contact logic and the recording judge the contact
+force, and the controller is given the reading with the weight in it (``with_gravity``).
 
 Decisions taken here:
 
@@ -68,6 +70,10 @@ class Conditioner:
         return self._std[self._key]
 
     # -- every tick ------------------------------------------------------------------------------
+    def with_gravity(self, f_N: float) -> float:
+        """``f_N`` with the tool gravity put back: the reading a controller that removes it itself takes."""
+        return f_N + self._gravity
+
     def force(self, values: dict[str, float], fresh: bool) -> float:
         """The force along the axis, N, compression positive; feeds a running tare."""
         if self._left and fresh:

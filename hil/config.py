@@ -333,6 +333,8 @@ def parse_config(data: Mapping[str, Any], path: str = "<config>") -> RigConfig:
     force, motion = read_axes(path, top.table("axes", required=True), devices)
     chosen, choices = read_controllers(path, top, period_s, force.command_kind)
 
+    _check_raw_force(path, force, choices)
+
     tt = top.table("task")
     task = read_task(path, tt)
     tt.done()
@@ -408,6 +410,28 @@ def parse_config(data: Mapping[str, Any], path: str = "<config>") -> RigConfig:
     if scenario:
         _check_scenario(cfg)
     return cfg
+
+
+def _check_raw_force(path: str, force: ForceAxisConfig, choices: Mapping[str, ControllerChoice]) -> None:
+    """A controller that removes the tool's weight itself (seed 001) needs the rig to hand it the weight.
+
+    The runtime removes ``gravity_N`` for the supervisor, the contact logic and the recording, and
+    gives such a controller the reading before that removal: so the rig must run without a tare
+    (a tare would have removed the weight already, and the controller would remove it twice) and
+    ``gravity_N`` must be the controller's weight (the reading is contact force minus weight, so
+    ``gravity_N = -weight``), else the force limits and the contact flag judge the wrong force.
+    """
+    for name, c in choices.items():
+        if c.tool_weight_N == 0.0:
+            continue
+        if force.tare:
+            raise ConfigError(path, "axes.force.tare", True, f"false: controllers.{name} removes the tool's weight "
+                              f"({c.tool_weight_N:.6g} N) from the raw wrench itself, which a tare would already have removed")
+        if not math.isclose(force.gravity_N, -c.tool_weight_N, rel_tol=1e-6, abs_tol=1e-9):
+            raise ConfigError(path, "axes.force.gravity_N", force.gravity_N,
+                              f"{-c.tool_weight_N:.6g} N, minus the tool weight controllers.{name} removes itself, so the "
+                              "supervisor and the contact logic judge the contact force (the reading is contact force "
+                              "minus weight)")
 
 
 def _check_clock(cfg: RigConfig) -> None:

@@ -209,6 +209,10 @@ class TaskConfig:
     contact_threshold_N: float = 1.0  # contact made above it, lost below half of it ...
     contact_lost_after_s: float = 0.0  # ... for this long (an adhesive contact held at fd = 0 reads ~0 N plus noise)
     allow_pull: bool = False
+    #: planned lifts off the surface (a pen up): (up, down) in task time, s, in order, disjoint
+    lifts: tuple[tuple[float, float], ...] = ()
+    #: how far a lift backs the axis off from its last command, m
+    lift_m: float = 0.0
 
     @property
     def fd_N(self) -> float:
@@ -244,6 +248,8 @@ class ControllerChoice:
     name: str
     cls_name: str
     params: Mapping[str, Any]
+    #: the tool weight the controller removes from the raw wrench itself (``Controller.tool_weight_N``), N
+    tool_weight_N: float = 0.0
 
 
 # -- readers ---------------------------------------------------------------------------------------
@@ -485,8 +491,36 @@ def read_task(path: str, t: Any) -> TaskConfig:
         if fd < lo:
             raise ConfigError(path, t.key("fd_N"), fd, f"a force >= {lo:g} N{why}")
         force = (ForceStep(0.0, fd, t.number("ramp_s", 0.5, 0.0, 60.0)),)
+    lifts, lift_m = _read_lifts(path, t)
     return TaskConfig(force=force, contact_threshold_N=t.number("contact_threshold_N", 1.0, 0.0, 1.0e4, lo_open=True),
-                      contact_lost_after_s=t.number("contact_lost_after_s", 0.0, 0.0, 60.0), allow_pull=allow_pull)
+                      contact_lost_after_s=t.number("contact_lost_after_s", 0.0, 0.0, 60.0), allow_pull=allow_pull,
+                      lifts=lifts, lift_m=lift_m)
+
+
+def _read_lifts(path: str, t: Any) -> tuple[tuple[tuple[float, float], ...], float]:
+    """``task.lifts = [ { t_s, until_s }, ... ]`` and ``task.lift_m``: the task's planned lifts."""
+    from hil.config import _Table
+
+    raw = t._take("lifts", [])
+    if not isinstance(raw, list):
+        raise ConfigError(path, t.key("lifts"), raw, "a list of { t_s, until_s } (task time, s)")
+    out: list[tuple[float, float]] = []
+    for i, entry in enumerate(raw):
+        et = _Table(path, f"{t.key('lifts')}.{i}", entry)
+        up = et.number("t_s", _required(), 0.0, 1.0e6)
+        down = et.number("until_s", _required(), 0.0, 1.0e6)
+        if not down > up:
+            raise ConfigError(path, et.key("until_s"), down, f"a time after this lift's t_s = {up:g} s")
+        if out and not up >= out[-1][1]:
+            raise ConfigError(path, et.key("t_s"), up, f"a time at or after the previous lift's until_s = {out[-1][1]:g} s "
+                              "(lifts in order, not overlapping)")
+        et.done()
+        out.append((up, down))
+    if out:
+        lift = t.number("lift_m", _required(), 0.0, 0.1, lo_open=True)
+    else:
+        lift = t.number("lift_m", 0.0, 0.0, 0.1)
+    return tuple(out), lift
 
 
 def read_controllers(path: str, top: Any, dt_s: float, command_kind: str) -> tuple[ControllerChoice, dict[str, ControllerChoice]]:
@@ -532,11 +566,11 @@ def _choice(path: str, prefix: str, variant: str, cls_name: str, params: dict[st
         if k not in allowed:
             raise ConfigError(path, f"{prefix}.{k}", v, f"a parameter of {cls_name} (one of {', '.join(allowed)})")
     try:
-        cls(dt_s=dt_s, **params)
+        weight = float(cls(dt_s=dt_s, **params).tool_weight_N)
     except ValueError as err:
         bad = next((k for k in params if f"parameter {k} " in str(err)), None)
         key = f"{prefix}.{bad}" if bad else prefix
         raise ConfigError(path, key, params.get(bad) if bad else params, f"a valid value ({err})") from None
     except TypeError as err:
         raise ConfigError(path, prefix, params, f"parameters {cls_name} accepts ({err})") from None
-    return ControllerChoice(variant, cls_name, dict(params))
+    return ControllerChoice(variant, cls_name, dict(params), weight)

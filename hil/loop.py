@@ -31,8 +31,8 @@ from hil.modes import MODE_NAMES, Mode, check_transition
 from hil.ring import MSG_EVENT, MSG_STATS, MessageRing, SampleRing
 from hil.safety import Supervisor
 
-INIT, APPROACH, CONTACT, RETRACT, STOPPED, FAULT = (Mode.INIT, Mode.APPROACH, Mode.CONTACT, Mode.RETRACT,
-                                                    Mode.STOPPED, Mode.FAULT)
+INIT, APPROACH, CONTACT, RETRACT, STOPPED, FAULT, LIFT = (Mode.INIT, Mode.APPROACH, Mode.CONTACT, Mode.RETRACT,
+                                                          Mode.STOPPED, Mode.FAULT, Mode.LIFT)
 #: the fields every sample carries, before the axis's and the controller's own
 BASE_FIELDS = ("t", "tick", "f", "fd", "x", "x_cmd", "mode", "contact", "f_true", "lateness_us", "valid")
 #: bits of the sample field ``valid``: the device delivered a fresh reading for this tick
@@ -123,6 +123,8 @@ class ControlLoop:
         self._task_end_s = max(ends) if ends else None
         self._mode_t0 = 0.0
         self._retract_target = NAN
+        self._lifts = list(cfg.task.lifts)  # (task time up, task time down) still to come, s
+        self._lift_target = NAN
         self._next_stats_s = STATS_PERIOD_S
         self._stop_t = math.inf
         self._retracted = False
@@ -239,6 +241,11 @@ class ControlLoop:
         return valid, x
 
     # -- condition ----------------------------------------------------------------------------
+    def _ctrl_force(self, f: float) -> float:
+        """The force the controller is given: ``f``, or the raw reading for one that removes the
+        tool's weight itself (``Controller.tool_weight_N``; the config matched it to ``gravity_N``)."""
+        return self.cond.with_gravity(f) if self.ctrl.tool_weight_N != 0.0 else f
+
     def _condition(self, valid: int) -> tuple[int, float]:
         """The sensor's reading -> the force along the axis, N (``hil.condition``).
 
@@ -263,9 +270,11 @@ class ControlLoop:
             self.commands.apply(t, f, x, verb, list(args), by="replay")
         if self.commands is not None and self.commands.pending():
             self.commands.handle(t, f, x)
-        if self._task_end_s is not None and self.mode in (APPROACH, CONTACT) and t - self._task_t0 >= self._task_end_s:
+        if self._task_end_s is not None and self.mode in (APPROACH, CONTACT, LIFT) and t - self._task_t0 >= self._task_end_s:
             self._start_retract(t, "task done")
-        if self.stop_requested and self.mode in (INIT, APPROACH, CONTACT):
+        if self._lifts and self.mode in (APPROACH, CONTACT, LIFT) and not self.stop_requested:
+            self._lift_requests(t, f, x)
+        if self.stop_requested and self.mode in (INIT, APPROACH, CONTACT, LIFT):
             self._start_retract(t, "stop requested")
         elif self.stop_requested and self._latched:
             self._release_hold(t, "stop requested")
@@ -284,7 +293,7 @@ class ControlLoop:
         elif mode in (APPROACH, CONTACT) or (mode == RETRACT and self._fd > 0.0):
             self._fd = self._fd_profile(t)
             try:
-                cmd = self.ctrl.step(Observation(t, f, x, self._fd, self._x_home))
+                cmd = self.ctrl.step(Observation(t, self._ctrl_force(f), x, self._fd, self._x_home))
                 if self.axis.kind == "force":
                     self._x_cmd = x  # a bumpless start point for a hold or a retract
                     self.axis.release_hold()
@@ -296,7 +305,34 @@ class ControlLoop:
                 return self._runtime_move(t, x)
         elif mode == RETRACT or (mode == FAULT and not self._hold):
             return self._runtime_move(t, x)
+        elif mode == LIFT:
+            step = self.cfg.safety.retract_speed_m_per_s * self.cfg.period_s
+            cur, tgt = self._x_cmd, self._lift_target
+            if cur == cur and tgt == tgt:
+                self._x_cmd = max(tgt, cur - step) if cur > tgt else min(tgt, cur + step)
         return self._runtime_hold(x)
+
+    def _lift_requests(self, t: float, f: float, x: float) -> None:
+        """``task.lifts``: lift at a span's start (controller paused), approach again at its end."""
+        task_t = t - self._task_t0
+        up, down = self._lifts[0]
+        if self.mode != LIFT and task_t >= up - 1e-9:
+            # from the last command (a position axis) or the axis itself (a torque axis's hold), back lift_m
+            start = self._x_cmd if self.axis.kind != "force" and self._x_cmd == self._x_cmd else x
+            if self.axis.kind == "force":
+                self._x_cmd = x
+            self._lift_target = max(start - self.cfg.task.lift_m, self.cfg.safety.x_min_m)
+            self._fd = 0.0
+            self._set_mode(t, LIFT, f"task.lifts: up at {up:g} s")
+        elif self.mode == LIFT and task_t >= down - 1e-9:
+            self._lifts.pop(0)
+            try:
+                self.ctrl.reset(Observation(t, self._ctrl_force(f), x, 0.0, x))
+            except Exception as err:  # noqa: BLE001 - a controller that cannot restart is a fault like any other
+                self._controller_ok = False
+                self._enter_fault(t, err, "controller")
+                return
+            self._set_mode(t, APPROACH, f"task.lifts: down at {down:g} s")
 
     def _runtime_move(self, t: float, x: float) -> float:
         """The retract's next position target, as a command for this axis."""
@@ -348,7 +384,7 @@ class ControlLoop:
             except Exception as err:  # noqa: BLE001
                 self._ok[ax.device] = False
                 self._enter_fault(t, err, ax.device)
-        moving = self.mode in (INIT, APPROACH, CONTACT) and not self._hold
+        moving = self.mode in (INIT, APPROACH, CONTACT, LIFT) and not self._hold
         for m in self.motion:
             if not self._ok[m.device]:
                 continue
@@ -433,7 +469,7 @@ class ControlLoop:
             self.pending_force = None
             self._manual = (0.0, fd, t, ramp)
         try:
-            self.ctrl.reset(Observation(t, f, x, 0.0, x))
+            self.ctrl.reset(Observation(t, self._ctrl_force(f), x, 0.0, x))
         except Exception as err:  # noqa: BLE001 - a controller bug is a fault like any other
             self._controller_ok = False
             self._enter_fault(t, err, "controller")
@@ -558,7 +594,7 @@ class ControlLoop:
         if reason is not None:
             return False, f"cannot resume: {reason}"
         try:
-            self.ctrl.reset(Observation(t, f, self._x_cmd, self._fd, self._x_home))
+            self.ctrl.reset(Observation(t, self._ctrl_force(f), self._x_cmd, self._fd, self._x_home))
         except Exception as err:  # noqa: BLE001 - a controller that cannot restart keeps the hold
             return False, f"cannot resume: the controller could not restart: {type(err).__name__}: {err}"
         was = self.fault

@@ -104,12 +104,12 @@ class LoopCommands:
         return MODE_NAMES[self.loop.mode]
 
     def _do_stop(self, t: float, f: float, x: float, args: list[str]) -> tuple[bool, str]:
-        from hil.loop import APPROACH, CONTACT, INIT
+        from hil.loop import APPROACH, CONTACT, INIT, LIFT
 
         if self.loop._latched:
             self.loop.request_stop()
             return True, "the held fault ends in a retract"
-        if self.loop.mode not in (INIT, APPROACH, CONTACT):
+        if self.loop.mode not in (INIT, APPROACH, CONTACT, LIFT):
             return False, f"nothing to stop: the rig is in {self._mode_name()}"
         self.loop.request_stop()
         return True, "safe stop started"

@@ -8,6 +8,10 @@ a run, so a change the table does not hold is a bug of the runtime, caught where
 - ``approach``: the controller runs with fd following the task's profile until the contact
   force crosses ``task.contact_threshold_N``;
 - ``contact``: force tracking; a tare request (free space only) goes back to init;
+- ``lift``: a planned lift off the surface inside the task (a pen up between strokes,
+  ``task.lifts``): the controller is paused and the runtime moves the axis ``task.lift_m`` back
+  from where it was and holds it there while the motion axes travel; at the lift's end the run
+  goes back to approach with the controller restarted (a pen down);
 - ``retract``: a safe stop: fd ramps to zero with the controller still in the loop, then the
   runtime drives the axis off the surface;
 - ``stopped``: done; the loop returns and the rig is brought down;
@@ -29,6 +33,7 @@ class Mode(IntEnum):
     RETRACT = 3
     STOPPED = 4
     FAULT = 5
+    LIFT = 6
 
 
 MODE_NAMES = tuple(m.name.lower() for m in Mode)
@@ -36,8 +41,9 @@ MODE_NAMES = tuple(m.name.lower() for m in Mode)
 #: mode -> the modes it may change to
 TRANSITIONS: dict[Mode, frozenset[Mode]] = {
     Mode.INIT: frozenset({Mode.APPROACH, Mode.STOPPED, Mode.FAULT}),
-    Mode.APPROACH: frozenset({Mode.CONTACT, Mode.INIT, Mode.RETRACT, Mode.FAULT}),
-    Mode.CONTACT: frozenset({Mode.RETRACT, Mode.FAULT}),
+    Mode.APPROACH: frozenset({Mode.CONTACT, Mode.INIT, Mode.RETRACT, Mode.FAULT, Mode.LIFT}),
+    Mode.CONTACT: frozenset({Mode.RETRACT, Mode.FAULT, Mode.LIFT}),
+    Mode.LIFT: frozenset({Mode.APPROACH, Mode.RETRACT, Mode.FAULT}),
     Mode.RETRACT: frozenset({Mode.STOPPED, Mode.FAULT}),
     Mode.FAULT: frozenset({Mode.APPROACH, Mode.CONTACT}),
     Mode.STOPPED: frozenset(),

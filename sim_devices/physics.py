@@ -12,7 +12,7 @@ at constant feed. Along the force axis ``x`` points into the environment (shared
   (``ArcSurface``), a sinusoid, ``surface_from_config``.
 - ``Environment``: the surface moved under the tool at a constant feed, and a Kelvin-Voigt
   (spring-damper) contact that only pushes.
-- ``ForceAxisPlant``: axis + environment integrated in fixed sub-steps.
+- ``ForceAxisPlant``: axis + environment, the axis integrated exactly between setpoint changes.
 - ``make_rng``: independent, reproducible random streams per named purpose.
 
 Time is kept in integer nanoseconds internally so that delays and sub-steps land exactly on
@@ -26,13 +26,16 @@ from collections import deque
 
 import numpy as np
 
-from sim_devices.surfaces import ArcSurface, FlatSurface, SineSurface, Surface, check_number, surface_from_config
+from sim_devices.surfaces import (ArcSurface, FlatSurface, SineSurface, StiffnessProfile, Surface, check_number,
+                                  surface_from_config)
 
 NS_PER_S = 1_000_000_000
 #: coarsest plant sub-step, s: coarser would not resolve a stiff contact or the axis delay
 MAX_SUBSTEP_S = 1e-2
 #: Taylor terms of the matrix exponential after scaling the norm below 0.25 (error < 1e-20)
 _TAYLOR_TERMS = 18
+#: step lengths whose discretisation an axis keeps (a rig uses one or two: its device step)
+_MAX_CACHED_STEPS = 64
 
 
 def _expm(a: np.ndarray) -> np.ndarray:
@@ -134,7 +137,8 @@ class PositionAxis:
         Raises:
             ValueError: ``x_m`` is not a finite number.
         """
-        x = check_number("x_m", x_m, -math.inf, math.inf)
+        # a float that is finite passes without the full check (called twice per ms in a world)
+        x = x_m if type(x_m) is float and x_m - x_m == 0.0 else check_number("x_m", x_m, -math.inf, math.inf)
         self._target = x
         self._pending.append((self._t_ns + self._delay_ns, x))
 
@@ -176,12 +180,36 @@ class PositionAxis:
             t += h
         self._t_ns, self._x, self._v, self._active_target = t, x, v, r
 
+    def _run_exact_ns(self, t_to_ns: int) -> None:
+        """Advance to ``t_to_ns`` in one exact step per interval of constant delayed setpoint.
+
+        The lag is linear and driven by a piecewise-constant setpoint, so a step of any length is
+        exact: stepping from one setpoint change to the next gives the trajectory of fixed
+        sub-steps up to rounding, in a few operations (the world's 1 ms device step is one
+        cached step instead of ten sub-steps).
+        """
+        pending = self._pending
+        t, x, v, r = self._t_ns, self._x, self._v, self._active_target
+        coeffs = self._coeffs
+        while t < t_to_ns:
+            while pending and pending[0][0] <= t:
+                r = pending.popleft()[1]
+            end = pending[0][0] if pending and pending[0][0] < t_to_ns else t_to_ns
+            h = end - t
+            p11, p12, p21, p22 = coeffs.get(h) or self._discretise(h)
+            d = x - r
+            x = r + (p11 * d + p12 * v)
+            v = p21 * d + p22 * v
+            t = end
+        self._t_ns, self._x, self._v, self._active_target = t, x, v, r
+
     def _discretise(self, dt_ns: int) -> tuple[float, float, float, float]:
         wn, z = self.wn_rad_s, self.damping_ratio
         a = np.array([[0.0, 1.0], [-wn * wn, -2.0 * z * wn]])
         e = _expm(a * (dt_ns / NS_PER_S))
         c = (float(e[0, 0]), float(e[0, 1]), float(e[1, 0]), float(e[1, 1]))
-        self._coeffs[dt_ns] = c
+        if len(self._coeffs) < _MAX_CACHED_STEPS:  # a caller at arbitrary times must not grow it for ever
+            self._coeffs[dt_ns] = c
         return c
 
 
@@ -191,10 +219,14 @@ class Environment:
     ``s(t) = feed * max(0, t - feed_start)``; the contact force is
     ``max(0, k p + c p')`` for penetration ``p = x - x_surface(t) > 0`` and 0 otherwise, so the
     surface never pulls (no adhesion) and the damper cannot make a receding contact pull.
+    With a ``stiffness_profile`` the spring is the one under the tool, ``k = k0 * factor(s(t))``
+    (a Winkler-like bed: each point of the path has its own compliance), so a tool held still
+    while the feed moves it onto a softer spot sees the force drop at once.
     """
 
     def __init__(self, surface: Surface, *, stiffness_N_per_m: float, damping_Ns_per_m: float = 0.0,
-                 feed_m_per_s: float = 0.0, feed_start_s: float = 0.0) -> None:
+                 feed_m_per_s: float = 0.0, feed_start_s: float = 0.0,
+                 stiffness_profile: StiffnessProfile | None = None) -> None:
         """Build an environment around ``surface``.
 
         Args:
@@ -203,9 +235,13 @@ class Environment:
             damping_Ns_per_m: contact damping, N s/m, >= 0.
             feed_m_per_s: traverse speed, m/s (sign gives the direction).
             feed_start_s: time the traverse starts, s, >= 0.
+            stiffness_profile: the stiffness relative to ``stiffness_N_per_m`` along ``s``
+                (``sim_devices.surfaces``); None is uniform, computed without the factor so a
+                run without one is bit-for-bit the same as before profiles existed.
 
         Raises:
-            ValueError: a parameter is out of range or ``surface`` has no ``x_m``/``slope``.
+            ValueError: a parameter is out of range, ``surface`` has no ``x_m``/``slope`` or
+                ``stiffness_profile`` no ``factor``.
         """
         if not (callable(getattr(surface, "x_m", None)) and callable(getattr(surface, "slope", None))):
             raise ValueError(f"surface = {surface!r}: expected a Surface (x_m(s_m) and slope(s_m))")
@@ -214,6 +250,9 @@ class Environment:
         self.damping_Ns_per_m = check_number("damping_Ns_per_m", damping_Ns_per_m, 0.0, math.inf)
         self.feed_m_per_s = check_number("feed_m_per_s", feed_m_per_s, -math.inf, math.inf)
         self.feed_start_s = check_number("feed_start_s", feed_start_s, 0.0, math.inf)
+        if stiffness_profile is not None and not callable(getattr(stiffness_profile, "factor", None)):
+            raise ValueError(f"stiffness_profile = {stiffness_profile!r}: expected a StiffnessProfile (factor(s_m))")
+        self.stiffness_profile = stiffness_profile
 
     def s_m(self, t_s: float) -> float:
         """Traverse coordinate at ``t_s``, m."""
@@ -228,6 +267,12 @@ class Environment:
         if t_s <= self.feed_start_s or self.feed_m_per_s == 0.0:
             return 0.0
         return self.surface.slope(self.s_m(t_s)) * self.feed_m_per_s
+
+    def stiffness_at_N_per_m(self, t_s: float) -> float:
+        """Contact stiffness under the tool at ``t_s``, N/m."""
+        if self.stiffness_profile is None:
+            return self.stiffness_N_per_m
+        return self.stiffness_N_per_m * self.stiffness_profile.factor(self.s_m(t_s))
 
     def penetration_m(self, t_s: float, x_m: float) -> float:
         """Tool position minus surface position, m (> 0 in contact)."""
@@ -248,15 +293,24 @@ class Environment:
         if p <= 0.0:
             return 0.0
         p_dot = v_mps - self.surface_v_mps(t_s)
-        return max(0.0, self.stiffness_N_per_m * p + self.damping_Ns_per_m * p_dot)
+        return max(0.0, self.stiffness_at_N_per_m(t_s) * p + self.damping_Ns_per_m * p_dot)
 
 
 class ForceAxisPlant:
-    """A ``PositionAxis`` pressing on an ``Environment``, integrated in fixed sub-steps.
+    """A ``PositionAxis`` pressing on an ``Environment``.
 
-    The plant's clock is the axis's clock. ``advance(t)`` takes whole sub-steps and one shorter
-    last step if ``t`` is not on the sub-step grid, so the same sequence of calls gives the same
-    floats.
+    The plant's clock is the axis's clock. ``advance(t)`` integrates the axis exactly up to ``t``
+    and evaluates the contact there; the same sequence of calls gives the same floats.
+
+    Decisions taken here:
+
+    * The axis is stepped from one change of its delayed setpoint to the next in one exact step
+      each (``PositionAxis._run_exact_ns``), not in fixed sub-steps: the lag is linear under a
+      piecewise-constant setpoint and the contact force does not act back on the axis (the arm is
+      treated as infinitely stiff), so sub-steps changed only the rounding (about 1e-16
+      relative) and cost ten times the work at the world's 1 ms step (issue 10, lockstep speed).
+    * ``substep_s`` is still checked and kept: it is the resolution the contact model is meant
+      for, and a plant whose contact acted back on the axis would have to step at it.
     """
 
     def __init__(self, axis: PositionAxis, env: Environment, *, substep_s: float = 1e-4) -> None:
@@ -265,7 +319,7 @@ class ForceAxisPlant:
         Args:
             axis: the position axis (its current time is the plant's start time).
             env: the environment.
-            substep_s: integration sub-step, s, in (0, 1e-2].
+            substep_s: sub-step of the contact model, s, in (0, 1e-2] (see the class docstring).
 
         Raises:
             ValueError: ``substep_s`` is out of range.
@@ -319,12 +373,14 @@ class ForceAxisPlant:
         Raises:
             ValueError: ``t_to_s`` is not finite or lies in the past.
         """
-        t_to_ns = round(check_number("t_to_s", t_to_s, -math.inf, math.inf) * NS_PER_S)
+        # a finite float passes without the full check (twice per ms in a world)
+        ok = type(t_to_s) is float and t_to_s - t_to_s == 0.0
+        t_to_ns = round((t_to_s if ok else check_number("t_to_s", t_to_s, -math.inf, math.inf)) * NS_PER_S)
         axis = self.axis
         if t_to_ns < axis._t_ns:
             raise ValueError(f"t_to_s = {t_to_s!r}: expected a time not before the plant time {self.t_s!r} s")
-        axis._run_until_ns(t_to_ns, self._substep_ns)
-        self._f = self.env.contact_force_N(axis.t_s, axis.x_m, axis.v_mps)
+        axis._run_exact_ns(t_to_ns)
+        self._f = self.env.contact_force_N(axis._t_ns / NS_PER_S, axis._x, axis._v)
 
 
 def make_rng(seed: int, stream: str) -> np.random.Generator:

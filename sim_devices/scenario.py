@@ -11,7 +11,10 @@ Plants (``plant = ...``, default ``"force_axis"``):
   the tool by the scenario (``feed_m_per_s``, ``feed_start_s``, ``traverse_m``): the arm's other
   axes are not devices of the rig. Keys: ``seed``, ``start_gap_m``, ``surface``,
   ``stiffness_N_per_m``, ``damping_Ns_per_m``, ``feed_m_per_s``, ``feed_start_s``, ``traverse_m``,
-  ``noise_std_N``, ``ft_offset_N``, ``axis``, ``faults``.
+  ``noise_std_N``, ``ft_offset_N``, ``axis``, ``faults``, ``stiffness_profile`` (the contact
+  stiffness along the traverse relative to ``stiffness_N_per_m``: ``{ shape = "sine", amplitude,
+  wavelength_m[, phase_rad] }`` or ``{ shape = "knots", s_m = [...], factor = [...] }``,
+  ``sim_devices.surfaces.stiffness_profile_from_config``; absent, the stiffness is uniform).
 * ``xy_table`` (seed 000): the force axis is a torque-driven drive (its twin's DC motor, gear and
   pulley: ``twins.<device>``) whose carriage presses on a surface whose shape runs along the
   motion axis: the surface under the tool is ``surface(y)`` with ``y`` the feed drive's measured
@@ -21,6 +24,12 @@ Plants (``plant = ...``, default ``"force_axis"``):
   ``step_s`` (the world's step), ``twins``, ``faults``.
 * ``microscale`` (seed 003): a piezo stage carrying a compliant MEMS probe against a sticky
   micro-surface, stepped at 100 µs; keys and devices in ``sim_devices.scenario_micro``.
+* ``writing_board`` (seed 001): a pen pressed along a CSP force axis on a tilted, uneven board
+  whose height under the tool follows two CSP motion axes of the rig in the board's plane; keys
+  and devices in ``sim_devices.scenario_board``.
+* ``moving_target`` (seed 004): a CSP force axis pressing on a spring target whose base a second
+  CSP drive of the rig moves along the force direction; keys and devices in
+  ``sim_devices.scenario_target``.
 
 Decisions taken here:
 
@@ -36,10 +45,10 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 from sim_devices.faults import FaultSpec, check_devices, make_fault, parse_fault
-from sim_devices.surfaces import surface_from_config
+from sim_devices.surfaces import stiffness_profile_from_config, surface_from_config
 from sim_devices.twins import TWIN_KINDS, check_twin_params, kind_class
 
-PLANTS = ("force_axis", "xy_table", "microscale")
+PLANTS = ("force_axis", "xy_table", "microscale", "moving_target", "writing_board")
 #: the drive kinds each plant's force axis takes
 FORCE_DRIVE_KINDS = {"force_axis": ("ethercat",), "xy_table": ("cia402",)}
 
@@ -86,6 +95,8 @@ class Scenario:
     axis_bandwidth_hz: float = 30.0
     axis_damping_ratio: float = 0.9
     axis_delay_s: float = 0.002
+    #: the contact stiffness along the traverse (a validated table), None for uniform
+    stiffness_profile: Mapping[str, Any] | None = None
     #: every fault to fire, from the ``faults`` table and ``hil run --fault``
     injections: tuple[FaultSpec, ...] = ()
     plant: str = "force_axis"
@@ -189,6 +200,12 @@ def check_scenario(d: Mapping[str, Any], seed: int | None = None, faults: tuple[
         kw["seed"] = seed
     if plant == "microscale":
         return _check_microscale(d, kw, injections, binding)
+    if plant == "writing_board":
+        return _check_writing_board(d, kw, injections, binding)
+    if plant == "moving_target":
+        from sim_devices.scenario_target import check_moving_target
+
+        return check_moving_target(d, kw, injections, binding)
     if "surface" in d:
         surf = d.pop("surface")
         if not isinstance(surf, Mapping):
@@ -198,6 +215,10 @@ def check_scenario(d: Mapping[str, Any], seed: int | None = None, faults: tuple[
         except ValueError as err:
             raise ValueError(f"surface = {dict(surf)!r}: expected a valid surface ({err})") from None
         kw["surface"] = dict(surf)
+    if plant == "force_axis" and "stiffness_profile" in d:
+        prof = d.pop("stiffness_profile")
+        stiffness_profile_from_config(prof)  # its ValueError names stiffness_profile.<key>
+        kw["stiffness_profile"] = dict(prof)
     if plant == "force_axis" and "axis" in d:
         ax = d.pop("axis")
         if not isinstance(ax, Mapping):
@@ -216,7 +237,7 @@ def check_scenario(d: Mapping[str, Any], seed: int | None = None, faults: tuple[
     keys = _KEYS[plant]
     for k, v in d.items():
         if k not in keys:
-            extra = "axis, " if plant == "force_axis" else "twins, "
+            extra = "axis, stiffness_profile, " if plant == "force_axis" else "twins, "
             raise ValueError(f"{k} = {v!r}: expected one of plant, seed, surface, {extra}faults, {', '.join(keys)} "
                              f"(unknown key for plant {plant!r})")
         kw[k] = _num(k, v, *_LIMITS[k])
@@ -241,6 +262,19 @@ def _check_microscale(d: dict[str, Any], kw: dict[str, Any], injections: list[Fa
         check_micro_binding(binding, kinds)
         check_devices(tuple(injections), kinds)
     return MicroScenario(injections=tuple(injections), binding=binding, **kw)
+
+
+def _check_writing_board(d: dict[str, Any], kw: dict[str, Any], injections: list[FaultSpec],
+                         binding: Binding | None) -> Any:
+    from sim_devices.scenario_board import BoardScenario, check_board, check_board_binding
+
+    if "faults" in d:
+        injections.extend(_faults(d.pop("faults")))
+    kw = check_board(d, kw)
+    if binding is not None:
+        check_board_binding(binding)
+        check_devices(tuple(injections), binding.kinds)
+    return BoardScenario(injections=tuple(injections), binding=binding, **kw)
 
 
 def _check_binding(plant: str, b: Binding, kw: dict[str, Any], injections: list[FaultSpec]) -> None:

@@ -4,6 +4,25 @@
 a smaller ``x``. Each surface gives ``x_m(s)`` and ``slope(s)`` (dx/ds, which the contact damper
 needs for the surface's own velocity). ``surface_from_config`` builds one from a rig config table
 with strict validation.
+
+The surface's compliance may vary along the traverse too: a ``StiffnessProfile`` gives the
+contact stiffness relative to the scenario's figure (``UniformStiffness``, ``SineStiffness``,
+``KnotStiffness``; ``stiffness_profile_from_config``). With ``k_e(s)`` the depth that carries
+``fd`` is ``fd / k_e(s)``, so the tool must move at ``feed * (slope + fd * d(1/k_e)/ds)`` and a
+conventional impedance's error ``b * v`` gains a term proportional to ``fd`` (issue 10).
+
+Decisions taken here (assumed; no reference file covers a surface's compliance):
+
+* A profile gives a *relative* factor ``r(s) > 0`` on the scenario's ``stiffness_N_per_m``, so a
+  rig keeps one stiffness figure (the one its arithmetic is written beside) and the profile only
+  says how it varies; no profile means r = 1, computed without the factor
+  (``physics.Environment``), so existing runs stay bit-for-bit the same.
+* The contact damping does not follow the stiffness: the foam's damper is a separate, assumed
+  figure, and tying it to ``k(s)`` would add a second assumption.
+* The stiffness is the local one under the tool (a Winkler-like bed), read at the traverse
+  coordinate; a sheet's load spreading is the rig's business (its profile's wavelength).
+* "knots" interpolates linearly between knots and holds the end values outside them (a measured
+  profile's ends are the last thing known); "sine" keeps ``1 + a > 0`` by ``a < 1``.
 """
 from __future__ import annotations
 
@@ -205,3 +224,161 @@ def surface_from_config(d: Mapping[str, object]) -> Surface:
         return SineSurface(**kwargs)  # type: ignore[arg-type]
     except ValueError as err:
         raise ValueError(f"surface.{err}") from None
+
+
+# --------------------------------------------------- contact stiffness along the traverse (issue 10)
+
+
+class StiffnessProfile(Protocol):
+    """Relative contact stiffness along the traverse: ``k_e(s) = stiffness_N_per_m * factor(s)``."""
+
+    def factor(self, s_m: float) -> float:
+        """Stiffness at traverse coordinate ``s_m`` relative to the scenario's figure (> 0)."""
+        ...
+
+
+class UniformStiffness:
+    """The same stiffness everywhere (factor 1)."""
+
+    def factor(self, s_m: float) -> float:
+        """One."""
+        return 1.0
+
+
+class SineStiffness:
+    """``factor(s) = 1 + amplitude * sin(2 pi s / wavelength + phase)``."""
+
+    def __init__(self, amplitude: float, wavelength_m: float, *, phase_rad: float = 0.0) -> None:
+        """Build a sinusoidal variation.
+
+        Args:
+            amplitude: relative amplitude, in [0, 1) so the stiffness stays positive.
+            wavelength_m: wavelength along the traverse, m, > 0.
+            phase_rad: phase at s = 0, rad.
+
+        Raises:
+            ValueError: a parameter is out of range.
+        """
+        self.amplitude = check_number("amplitude", amplitude, 0.0, 1.0, hi_open=True,
+                                      expected="a relative variation; 1 would reach zero stiffness")
+        self.wavelength_m = check_number("wavelength_m", wavelength_m, 0.0, math.inf, lo_open=True, hi_open=True)
+        self.phase_rad = check_number("phase_rad", phase_rad, -math.inf, math.inf)
+
+    def factor(self, s_m: float) -> float:
+        """Relative stiffness at ``s_m``."""
+        return 1.0 + self.amplitude * math.sin(2.0 * math.pi * s_m / self.wavelength_m + self.phase_rad)
+
+
+class KnotStiffness:
+    """A piecewise-linear factor through knots ``(s_m[i], factor[i])``, held beyond the end knots."""
+
+    def __init__(self, s_m: list[float] | tuple[float, ...], factor: list[float] | tuple[float, ...]) -> None:
+        """Build the profile.
+
+        Args:
+            s_m: knot positions along the traverse, m, strictly increasing, at least two.
+            factor: relative stiffness at each knot, each in (0, 1e3].
+
+        Raises:
+            ValueError: the lists are not lists of numbers, differ in length, have fewer than two
+                knots, are not increasing, or a factor is out of range.
+        """
+        for name, seq in (("s_m", s_m), ("factor", factor)):
+            if not isinstance(seq, (list, tuple)) or len(seq) < 2:
+                raise ValueError(f"{name} = {seq!r}: expected a list of at least two numbers")
+        if len(s_m) != len(factor):
+            raise ValueError(f"factor = {list(factor)!r}: expected one value per knot of s_m ({len(s_m)} knots)")
+        self.s_m = _numbers("s_m", s_m, -math.inf, math.inf, lo_open=False, what="finite positions, m")
+        self.factors = _numbers("factor", factor, 0.0, 1e3, lo_open=True, what="relative stiffnesses in (0, 1e3]")
+        for i in range(1, len(self.s_m)):
+            if not self.s_m[i] > self.s_m[i - 1]:
+                raise ValueError(f"s_m = {list(s_m)!r}: expected strictly increasing knot positions "
+                                 f"(s_m[{i}] = {self.s_m[i]!r} is not after s_m[{i - 1}] = {self.s_m[i - 1]!r})")
+
+    def factor(self, s_m: float) -> float:
+        """Relative stiffness at ``s_m`` (linear between knots, the end value outside)."""
+        return float(np.interp(s_m, self.s_m, self.factors))
+
+
+def _numbers(name: str, seq: list[float] | tuple[float, ...], lo: float, hi: float, *, lo_open: bool,
+             what: str) -> tuple[float, ...]:
+    """``seq`` as floats, or a ``ValueError`` naming the list ``name`` (a config key) and its bad entry."""
+    out: list[float] = []
+    for i, v in enumerate(seq):
+        try:
+            out.append(check_number(f"{name}[{i}]", v, lo, hi, lo_open=lo_open))
+        except ValueError as err:
+            raise ValueError(f"{name} = {list(seq)!r}: expected {what} ({err})") from None
+    return tuple(out)
+
+
+class HeldStiffness:
+    """A profile held at its value at ``end_m`` beyond it (the feed has stopped there)."""
+
+    def __init__(self, profile: StiffnessProfile, end_m: float) -> None:
+        """Wrap ``profile``.
+
+        Args:
+            profile: the profile.
+            end_m: the traverse's end, m.
+        """
+        self.profile = profile
+        self.end_m = check_number("end_m", end_m, -math.inf, math.inf)
+
+    def factor(self, s_m: float) -> float:
+        """The profile's factor at ``min(s_m, end_m)``."""
+        return self.profile.factor(min(s_m, self.end_m))
+
+
+#: config keys per stiffness-profile shape: (required, optional)
+_PROFILE_KEYS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    "uniform": ((), ()),
+    "sine": (("amplitude", "wavelength_m"), ("phase_rad",)),
+    "knots": (("s_m", "factor"), ()),
+}
+
+
+def stiffness_profile_from_config(d: Mapping[str, object]) -> StiffnessProfile:
+    """Build a stiffness profile from a rig config table.
+
+    ``{ shape = "sine", amplitude = 0.3, wavelength_m = 0.02 }`` or
+    ``{ shape = "knots", s_m = [0.0, 0.02, 0.04], factor = [1.0, 0.7, 1.0] }`` or
+    ``{ shape = "uniform" }``; the factor multiplies the scenario's ``stiffness_N_per_m``.
+
+    Args:
+        d: mapping with ``shape`` and that shape's keys: sine: ``amplitude`` (relative, [0, 1)),
+            ``wavelength_m``, ``phase_rad`` (default 0); knots: ``s_m`` (increasing, m) and
+            ``factor`` (> 0, one per knot).
+
+    Returns:
+        The profile.
+
+    Raises:
+        ValueError: not a mapping, unknown or missing shape or key, or a bad value; the message
+            reads ``stiffness_profile.<key> = <value>: expected ...``.
+    """
+    if not isinstance(d, Mapping):
+        raise ValueError(f"stiffness_profile = {d!r}: expected a table such as "
+                         "{ shape = \"sine\", amplitude = 0.3, wavelength_m = 0.02 }")
+    shape = d.get("shape")
+    if shape not in _PROFILE_KEYS:
+        raise ValueError(f"stiffness_profile.shape = {shape!r}: expected one of "
+                         f"{', '.join(map(repr, _PROFILE_KEYS))}")
+    required, optional = _PROFILE_KEYS[shape]
+    allowed = ("shape", *required, *optional)
+    for key in d:
+        if key not in allowed:
+            raise ValueError(f"stiffness_profile.{key} = {d[key]!r}: expected one of {', '.join(allowed)} "
+                             f"(unknown key for shape {shape!r})")
+    for key in required:
+        if key not in d:
+            raise ValueError(f"stiffness_profile.{key} = (missing): expected it for shape {shape!r}")
+    kwargs = {k: d[k] for k in (*required, *optional) if k in d}
+    try:
+        if shape == "uniform":
+            return UniformStiffness()
+        if shape == "sine":
+            return SineStiffness(**kwargs)  # type: ignore[arg-type]
+        return KnotStiffness(**kwargs)  # type: ignore[arg-type]
+    except ValueError as err:
+        raise ValueError(f"stiffness_profile.{err}") from None

@@ -9,6 +9,8 @@ sensor, the force drive, the feed). ``advance_to(t_s)`` moves the world forward 
   outputs in, position actual out), then one F/T sample of the true contact force plus noise.
 * ``xy_table`` (``sim_devices.world_xy``): the torque-driven table of seed 000.
 * ``microscale`` (``sim_devices.world_micro``): seed 003's piezo stage and MEMS probe, 100 µs steps.
+* ``moving_target`` (``sim_devices.world_target``): seed 004's force axis against a target moved by a
+  second CSP drive, 1 ms steps.
 
 Two ways to run it:
 
@@ -25,6 +27,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from collections.abc import Sequence
 from multiprocessing.connection import Connection
 from typing import Any
 
@@ -41,6 +44,9 @@ __all__ = ["Binding", "ForceAxisWorld", "Scenario", "XyScenario", "check_scenari
 DEVICE_STEP_S = 1e-3
 #: physics sub-step for stiff contact, s
 PHYSICS_SUBSTEP_S = 1e-4
+#: sensor samples whose noise is drawn at once (1 s at the 1 kHz device step)
+NOISE_BLOCK = 1000
+_NO_NOISE = (0.0,) * 6
 
 
 class WorldBase:
@@ -60,6 +66,8 @@ class WorldBase:
         self._k = 0  # device steps done
         self.faults = FaultSchedule(scenario.injections)
         self._rng = make_rng(scenario.seed, "ft-noise")
+        self._noise_block: list[list[float]] = []  # drawn ahead, consumed in order (_next_noise)
+        self._noise_at = 0
         self._shared: dict[str, Any] = {}  # what the twins of this world share (their CAN bus)
 
     def _make_twins(self, offset_N_Nm: tuple[float, ...], params: dict[str, Any] | None = None) -> None:
@@ -88,12 +96,28 @@ class WorldBase:
         """One sensor sample: the contact force along the axis as the sensor's component, plus noise."""
         h = self.twins[self.binding.sensor]
         assert h.kinder is not None
-        noise = self.scenario.noise_std_N
-        n = self._rng.normal(0.0, noise, 6) if noise > 0 else (0.0,) * 6
+        n = self._next_noise()
         w = [n[0], n[1], n[2], 0.01 * n[3], 0.01 * n[4], 0.01 * n[5]]
         w[self.binding.component] += self.binding.sign * f_N
         # in lockstep a memory map is written once per advance (advance_to): nobody reads it in between
         h.kinder.sense(h.twin, t_s, w, publish=self.realtime)
+
+    def _next_noise(self) -> Sequence[float]:
+        """The next sample's six noise values, N (drawn ``NOISE_BLOCK`` samples at a time).
+
+        One ``normal`` call for a block of samples gives the same numbers, in the same order, as
+        one call per sample (numpy fills the array from the generator in order), at a fraction
+        of the cost per sample; nothing else draws from this world's noise stream.
+        """
+        noise = self.scenario.noise_std_N
+        if not noise > 0:
+            return _NO_NOISE
+        block = self._noise_block
+        if self._noise_at >= len(block):
+            block = self._noise_block = self._rng.normal(0.0, noise, (NOISE_BLOCK, 6)).tolist()
+            self._noise_at = 0
+        self._noise_at += 1
+        return block[self._noise_at - 1]
 
     @property
     def f_true_N(self) -> float:
@@ -127,12 +151,18 @@ class ForceAxisWorld(WorldBase):
         sc = scenario
         surf = dict(sc.surface or {"shape": "flat", "x_m": 0.0})
         self.surface = surface_from_config(surf)
+        from sim_devices.surfaces import HeldStiffness, stiffness_profile_from_config
+
+        # the compliance is held past the traverse's end as the surface is (_Traversed)
+        profile = (None if sc.stiffness_profile is None
+                   else HeldStiffness(stiffness_profile_from_config(sc.stiffness_profile), sc.traverse_m))
         self.env = Environment(
             _Traversed(self.surface, sc.start_gap_m - self.surface.x_m(0.0), sc.traverse_m),
             stiffness_N_per_m=sc.stiffness_N_per_m,
             damping_Ns_per_m=sc.damping_Ns_per_m,
             feed_m_per_s=sc.feed_m_per_s,
             feed_start_s=sc.feed_start_s,
+            stiffness_profile=profile,
         )
         self.axis = PositionAxis(
             bandwidth_hz=sc.axis_bandwidth_hz, damping_ratio=sc.axis_damping_ratio, delay_s=sc.axis_delay_s, x0_m=0.0
@@ -187,6 +217,14 @@ def make_world(scenario: Any, *, realtime: bool = False) -> WorldBase:
         from sim_devices.world_micro import MicroWorld
 
         return MicroWorld(scenario, realtime=realtime)
+    if getattr(scenario, "plant", "") == "writing_board":
+        from sim_devices.world_board import BoardWorld
+
+        return BoardWorld(scenario, realtime=realtime)
+    if getattr(scenario, "plant", "") == "moving_target":
+        from sim_devices.world_target import TargetWorld
+
+        return TargetWorld(scenario, realtime=realtime)
     return ForceAxisWorld(scenario, realtime=realtime)
 
 

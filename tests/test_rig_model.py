@@ -76,7 +76,7 @@ def test_every_transition_outside_the_table_is_refused_by_name() -> None:
                 with pytest.raises(RuntimeError, match=f"mode {MODE_NAMES[old]} -> {MODE_NAMES[new]} is not"):
                     check_transition(old, new)
     assert not TRANSITIONS[Mode.STOPPED]  # the end is the end
-    assert MODE_NAMES == ("init", "approach", "contact", "retract", "stopped", "fault")
+    assert MODE_NAMES == ("init", "approach", "contact", "retract", "stopped", "fault", "lift")
 
 
 # -- paths and profiles ---------------------------------------------------------------------------
