@@ -1,14 +1,13 @@
 """Adaptive variable-damping impedance control (seed 002: Gong et al., Mathematics 2023, 11, 4961).
 
 The law, in the shared sign convention (``x`` into the environment, ``f >= 0`` compressive;
-seed 002 is z-up, so its ``e`` is our ``-e`` and its eq. 9 ``f - fd = m e'' + b e' + b Omega``
-reads ``m e'' + b e' = -(e_f + b rho)`` here)::
+seed 002 is z-up, so its ``e`` and ``Delta z`` are our ``-e``; mapping in D0)::
 
     e_f(k)    = f(k) - fd(k)                                         (force error, eq. 35)
     e_f'(k)   = (e_f(k) - e_f(k-1)) / lam                           (eq. 35, see D3)
     sigma(k)  = 1 / (alpha |e_f(k)| + beta |e_f'(k)| + U')           (eqs. 35-36, see D2)
     rho(k)    = rho(k-1) + sigma(k-1) e_f(k-1) / b                   (eq. 8)
-    m e'' + b e' = -(e_f(k) + b rho(k))   held over one period       (eqs. 9-11, see D1)
+    m e'' + b e' = -(e_f(k) + b rho(k))   held over one period       (eqs. 10, 17-19; D0, D1)
     x_cmd     = x_r + e                                              (eq. 10; x_r = x at reset)
 
 with ``lam = dt_s`` (seed 002: "lambda is the sampling time"), ``k = 0`` (section 4.2:
@@ -17,6 +16,20 @@ m = 1, b = 200, k = 0), and the impedance filter discretised by exact zero-order
 
 Decisions (each seed ambiguity, decided once here):
 
+D0. The sign of the adaptive term. Eq. 10 gives the displacement as ``Delta z = (e_f + b Omega)
+    / (m s^2 + b s)``, i.e. ``m Dz'' + b Dz' = e_f + b Omega`` in the paper's z-up frame; with
+    ``Dz = -e`` that is ``m e'' + b e' = -(e_f + b rho)`` here (Omega -> rho, D1). Eq. 9 as
+    printed, ``e_f = m e~'' + b e~' + b Omega``, moves ``b Omega`` to the other side with the
+    other sign (``m e~'' + b e~' = e_f - b Omega``), and eq. 11 copies it. The two cannot both
+    hold; the stability analysis decides. With the contact ``e_f = -k_e Dz - fd`` (eq. 5's
+    ``m e'' + b e' + k_e e = -fd``) and eq. 8's ``b rho = sigma * sum of past e_f``, eq. 10 gives
+    ``(m s^2 + b s + k_e + sigma k_e sum_j e^(-j lam s)) Dz = ...``, which is eq. 18's
+    characteristic equation (the sigma k_e terms positive; eq. 19's constant term
+    ``sigma k_e > 0``, Routh's first condition, from which eq. 20 follows). Eq. 9's sign gives
+    ``... + k_e - sigma k_e sum ...``: eq. 19's constant term becomes ``-sigma k_e < 0`` and the
+    loop is unstable for every sigma > 0 (the integral of the force error would push the
+    tool the wrong way). So the code follows eqs. 10 and 17-19: the adaptive term is a discrete
+    integral of the force error with the proportional term's sign.
 D1. Omega. Eq. 8's ``Omega = b rho / (e' + eps)`` has units of damping, so eq. 9's
     ``b (e' + Omega)`` is dimensionally a variable damping ``(b + Omega) e'``, i.e.
     ``b e' + b rho e' / (e' + eps)``. Taken literally, ``e' / (e' + eps)`` switches the
@@ -38,19 +51,54 @@ D2. The sigma boundary. Eq. 36's ``U = (lam b + m) / (lam b)`` gives ``sigma = 1
     rig's axis (30 Hz, zeta 0.9, 2 ms delay) it is 0.125 at k_e = 1e4 N/m (0.165 at 5e3, 0.079
     at 2e4; the k = 0 impedance itself is unstable beyond k_e ~ 3.3e4). So the printed U
     (margin 0) leaves the settled loop in a +-0.8 N limit cycle on a flat 1e4 N/m surface,
-    held only by the alpha/beta terms. The default margin 3 gives ``sigma_max = 1 / (4 U) =
-    0.071``: inside the measured boundary for k_e up to ~2e4 N/m (tests/test_variable_damping.py
-    shows both). ``enforce_eq20_bound=False`` admits margin 0 and fixed sigmas outside eq. 20,
+    held only by the alpha/beta terms. A margin of 3 gives ``sigma_max = 1 / (4 U) = 0.071``:
+    inside the measured boundary for k_e up to ~2e4 N/m (tests/test_variable_damping.py shows
+    both); the default 12 (``sigma_max = 0.022``) is ~4x inside it, for the reasons below. ``enforce_eq20_bound=False`` admits margin 0 and fixed sigmas outside eq. 20,
     for stability studies only.
+
+    The default measured on seed 002's own rig (deploy/rigs/seed002.toml: k_e = 1.44-1.62e4 N/m
+    along an R = 100 mm arc at 1 mm/s, 30 Hz axis; max and RMS of ``|f_true - fd|`` over the
+    bench window, ~0.9 s to ~39.5 s into the traverse, ``hil bench`` with one
+    ``[controllers.*]`` variant per margin; the same figure at fd = 1, 5, 10 and 20 N to within
+    2 mN wherever the loop converged, so one row per margin, the range over fd where it varies):
+
+    ============  =========  ==========================  =========================
+    sigma_margin  sigma_max  0.05 N noise: max / RMS, N  no noise: max / RMS, N
+    ============  =========  ==========================  =========================
+    0 (eq. 36)    0.286      1.46-1.50 / 0.90 (a)        1.43 / 0.93 (a)
+    1.5           0.114      0.46-0.47 / 0.175 (a)       0.535 / 0.290 (a)
+    3             0.071      0.157-0.158 / 0.037         0.0018-0.0022 / 0.0003-0.0004
+    6             0.041      0.112 / 0.026               0.0014-0.0015 / 0.0003
+    12 (default)  0.022      0.092-0.093 / 0.0225        0.0013-0.0015 / 0.0003
+    24            0.011      0.084 / 0.021               0.0015-0.0016 / 0.0004
+    48            0.0057     0.081 / 0.020               0.0042-0.0045 / 0.0008
+    96            0.0029     0.080 / 0.020               0.016-0.018 / 0.0019-0.0020
+    conventional  -          0.109-0.110 / 0.030         0.039-0.040 / 0.022
+    ============  =========  ==========================  =========================
+
+    (a) a limit cycle (no convergence); at fd = 1 N its swing exceeds the force and the contact
+    is lost during the ramp (a safety fault, no window). Two effects pull the margin apart: near
+    eq. 20's boundary the loop integrates sensor noise into the true force (the noisy column
+    falls as the margin grows), and far from it the integral action is too slow for the
+    surface's changing slope (the noise-free column rises past 12: 3x at 48, 12x at 96). The
+    default 12 is the noise-free optimum of the sweep, and with the rig's 0.05 N of noise it
+    beats the conventional law's max and RMS at every fd (0.092 against 0.110 N, 0.0225 against
+    0.030 N); past it, each doubling gains 9, 4, 1 % under noise while slope tracking degrades.
+    The earlier default 3 (sigma_max 0.071, ~1.3x inside the fixed-sigma boundary near 0.09 at
+    these stiffnesses: 0.125 at 1e4 N/m, 0.079 at 2e4 N/m, above) converged at every fd but lost
+    to the conventional law under noise (0.157 against 0.110 N). A different plant (a stiffer
+    surface, a slower axis, a noisier sensor) moves both effects: measure it on that rig's bench.
 D3. ``e_f'``. Seed 002 prints ``e_f' = (f - fd) / lam``, which would make the beta term a
     copy of the alpha term scaled by 1/lam; we read it as the difference quotient
     ``(e_f(t) - e_f(t - lam)) / lam`` (zero on the first step after reset). Measurement noise
     enters it amplified by ``sqrt(2) / lam``: 0.2 N rms at lam = 2 ms is ~140 N/s rms, so
     ``beta |e_f'|`` (~7) cuts sigma by about a third on average and makes it jitter sample to
     sample; the law drifts toward the conventional impedance but still passes more noise to
-    the force than it (measured on the default arc: 0.076 vs 0.057 N rms true-force error).
-D4. alpha, beta, eps are not given in the paper (measured on the default rig, margin 3,
-    U' = 14). alpha = 5 1/N halves sigma at ``|e_f| = U' / alpha`` ~ 2.8 N: the integral
+    the force than it (measured on a flat 1e4 N/m surface with 0.2 N of noise: 0.064 vs 0.055 N
+    rms with the default margin 12, 0.076 vs 0.057 N with margin 3).
+D4. alpha, beta, eps are not given in the paper (measured on the default rig with the earlier
+    margin 3, U' = 14; with the default 12, U' = 45.5 and the knee below is at ~9 N). alpha =
+    5 1/N halves sigma at ``|e_f| = U' / alpha`` ~ 2.8 N: the integral
     winds up less while the tool approaches and hits the surface (error ~ fd), which cut the
     contact peak from ~20 N (alpha 0.5) to 14.4 N for fd = 10 N, while the <= 0.1 N errors of
     steady tracking leave sigma within 4 % of its maximum. beta = 0.05 s/N halves sigma at
@@ -96,7 +144,7 @@ class VariableDampingController(Controller):
     signal_names = ("sigma", "rho_mps", "omega_Ns_per_m", "b_adapted_Ns_per_m", "e_f_N")
 
     def __init__(self, dt_s: float, *, m: float = 1.0, b: float = 200.0, alpha: float = 5.0,
-                 beta: float = 0.05, epsilon: float = 1e-4, sigma_margin: float = 3.0,
+                 beta: float = 0.05, epsilon: float = 1e-4, sigma_margin: float = 12.0,
                  sigma_fixed: float | None = None, enforce_eq20_bound: bool = True) -> None:
         """Build the controller (state is set by ``reset``).
 
@@ -108,7 +156,10 @@ class VariableDampingController(Controller):
             beta: weight of ``|e_f'|`` in eq. 35, s/N, >= 0.
             epsilon: eq. 8's epsilon, m/s, > 0 (only in the reported Omega; D1).
             sigma_margin: ``U' = U (1 + sigma_margin)``, >= 0; > 0 unless
-                ``enforce_eq20_bound`` is False (D2).
+                ``enforce_eq20_bound`` is False. Default 12 (sigma_max = 0.022): measured on
+                deploy/rigs/seed002.toml at fd = 1-20 N, the noise-free optimum (0.0013-0.0015 N
+                max error) and below the conventional law with 0.05 N of noise (0.092 against
+                0.110 N); 3 lost to it under noise (0.157 N), 1.5 and 0 limit-cycle. Table in D2.
             sigma_fixed: hold sigma at this value instead of eq. 35 (stability studies;
                 0 gives the conventional k = 0 impedance), >= 0 and < eq. 20's bound unless
                 ``enforce_eq20_bound`` is False (then < 1).

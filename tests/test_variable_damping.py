@@ -81,8 +81,8 @@ def test_registry_and_the_printed_bound() -> None:
     ctrl = VariableDampingController(DT_S)
     assert ctrl.sigma_bound == pytest.approx(0.4 / 1.4) == sigma_bound(DT_S, 1.0, 200.0)
     assert ctrl.u_printed == pytest.approx(3.5)  # eq. 36 at lam = 2 ms, m = 1, b = 200
-    assert ctrl.sigma_max == pytest.approx(1.0 / 14.0)  # U' = U (1 + 3)
-    assert ctrl.adaptive_law(-2.0, 100.0) == pytest.approx(1.0 / (5.0 * 2.0 + 0.05 * 100.0 + 14.0))
+    assert ctrl.sigma_max == pytest.approx(1.0 / 45.5)  # U' = U (1 + 12)
+    assert ctrl.adaptive_law(-2.0, 100.0) == pytest.approx(1.0 / (5.0 * 2.0 + 0.05 * 100.0 + 45.5))
     assert len(ctrl.signals()) == len(ctrl.signal_names) == 5
 
 
@@ -185,10 +185,11 @@ def test_noise_lowers_sigma_and_the_integral_passes_more_noise() -> None:
     settled = vd["t"] >= 2.0
     sigma = vd["signals"][settled, VariableDampingController.signal_names.index("sigma")]
     assert sigma.max() <= ctrl.sigma_max < ctrl.sigma_bound
-    # D3: 0.2 N rms noise is ~140 N/s rms in e_f'; beta |e_f'| ~ 7 against U' = 14
-    assert 0.5 * ctrl.sigma_max < sigma.mean() < 0.85 * ctrl.sigma_max
+    # D3: 0.2 N rms noise is ~140 N/s rms in e_f'; beta |e_f'| ~ 7 against U' = 45.5: ~0.87 of sigma_max
+    assert 0.75 * ctrl.sigma_max < sigma.mean() < 0.95 * ctrl.sigma_max
     vd_rms = float((vd["f"][settled] - FD_N).std())
     conv_rms = float((conv["f"][settled] - FD_N).std())
-    # measured over seeds 1-3: 0.075-0.079 N vs 0.050-0.053 N
-    assert vd_rms > 1.2 * conv_rms
+    # measured (seed 1): 0.064 N vs 0.055 N with the default margin 12 (0.075-0.079 N vs 0.050-0.053 N over
+    # seeds 1-3 with the earlier margin 3: the farther from eq. 20's boundary, the less noise the integral passes)
+    assert vd_rms > 1.05 * conv_rms
     assert abs(float((vd["f"][settled] - FD_N).mean())) < 0.02
