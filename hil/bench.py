@@ -20,18 +20,29 @@ Decisions taken here:
   there (and nothing else). The recordings stay: each is a ``hil rerun``-able record of its row.
 * A row whose run ended in a fault keeps its figures (up to the fault) and says so: its exit
   status and fault are in the row, and ``bench.md`` marks it.
-* The exit status is 0 when every run ran (whatever its figures), 2 for a config error, 1 when a
-  run could not be made (an error inside a worker, named).
+* The exit status is 0 when every run ran (whatever its figures), 2 for a config error or a
+  ``DIR`` another bench is using (an exclusive ``flock`` on ``DIR/.bench.lock``: two benches into
+  one ``DIR`` would delete each other's recordings), 1 when a run could not be made (an error
+  inside a worker, a worker killed, a recording that ends before its run did: a full disk), named.
+* Every wait has a bound: when no run has finished for ``--stall-timeout`` seconds (default 600,
+  ~60x the slowest row here) the workers are killed and the bench exits 1 naming the runs left
+  (a worker stopped with SIGSTOP or hung would otherwise hang the bench).
+* SIGINT, SIGTERM, SIGHUP and SIGQUIT end the bench: the workers are killed (their runs are in
+  lockstep: no hardware is moving) and it exits 130 without writing ``bench.md``, so an
+  interrupted bench never leaves figures of runs cut short.
 """
 from __future__ import annotations
 
 import argparse
+import fcntl
+import glob
 import io
 import json
 import math
 import multiprocessing
 import os
 import re
+import signal
 import sys
 import time
 from collections.abc import Sequence
@@ -44,6 +55,7 @@ from hil.bench_config import BenchConfig, BenchScenario
 from hil.config import load_config
 from hil.errors import ConfigError
 from hil.progress import Progress
+from hil.ring import SHM_PREFIX_ENV
 
 #: where the rigs live, relative to the project
 RIGS_DIR = Path(__file__).resolve().parent.parent / "deploy" / "rigs"
@@ -128,8 +140,13 @@ def run_job(job: Job) -> dict[str, Any]:
                  report=report)
     wall = time.perf_counter() - t0
     rec = read_recording(job.record_path)
-    fig = row_figures(rec.columns, settle_s=job.settle_s, transient_s=job.transient_s)
     t = rec.columns["t"]
+    ticks = report.get("ticks")
+    if isinstance(ticks, int) and len(t) < ticks:
+        # the recorder stopped early (a full disk): figures of part of a run would pass for the whole
+        raise RuntimeError(f"the recording {job.record_path} holds {len(t)} of the run's {ticks} ticks "
+                           "(the recording stopped early: is the disk full?)")
+    fig = row_figures(rec.columns, settle_s=job.settle_s, transient_s=job.transient_s)
     sim_s = float(t[-1] - t[0]) if len(t) else 0.0
     return {"rig": job.rig, "scenario": job.scenario.name, "controller": job.controller,
             **fig.as_dict(), "status": status, "fault": report.get("fault"), "ticks": report.get("ticks"),
@@ -149,33 +166,116 @@ def annotate(rows: list[dict[str, Any]], benches: dict[str, BenchConfig]) -> Non
         r["paper_max_err_N"] = r["paper"].get("max_err_N")
 
 
-def run_bench(jobs: Sequence[Job], workers: int, progress: Progress | None = None) -> list[dict[str, Any]]:
+class Interrupted(Exception):
+    """A signal asked the bench to stop."""
+
+
+def _worker_init(shm_prefix: str) -> None:
+    # the parent decides: a terminal's Ctrl-C reaches the whole process group, and a worker that
+    # safe-stopped its run on it would hand back the figures of a run cut short
+    for s in (signal.SIGINT, signal.SIGHUP, signal.SIGQUIT, signal.SIGTSTP):
+        signal.signal(s, signal.SIG_IGN)
+    # this bench's own block names, so the blocks of a worker it had to kill can be found and removed
+    os.environ[SHM_PREFIX_ENV] = shm_prefix
+
+
+def _remove_blocks(shm_prefix: str) -> None:
+    """Shared-memory blocks the killed workers left (their rings), by this bench's prefix."""
+    from multiprocessing import resource_tracker
+
+    for p in glob.glob(os.path.join("/dev/shm", glob.escape(shm_prefix) + "-*")):
+        try:
+            os.unlink(p)
+        except OSError:
+            continue
+        # the workers registered it with the tracker they share with this process: said removed here,
+        # so the tracker does not warn at exit of a block it cannot find
+        resource_tracker.unregister("/" + os.path.basename(p), "shared_memory")
+
+
+def _kill_workers(ex: ProcessPoolExecutor) -> None:
+    """Kill the pool's processes and reap them (bounded), then shut the pool down without waiting."""
+    procs = list(getattr(ex, "_processes", {}).values())
+    for p in procs:
+        try:
+            p.kill()
+        except (OSError, AttributeError):
+            pass
+    for p in procs:
+        p.join(timeout=5.0)
+    ex.shutdown(wait=False, cancel_futures=True)
+
+
+def run_bench(jobs: Sequence[Job], workers: int, progress: Progress | None = None,
+              stall_timeout_s: float = 600.0) -> list[dict[str, Any]]:
     """Run the jobs in a process pool; rows in the jobs' order.
 
     Raises:
-        RuntimeError: a run could not be made (the worker's error, with the row named).
+        RuntimeError: a run could not be made (the worker's error, with the row named), or no run
+            finished for ``stall_timeout_s``.
+        Interrupted: a stop signal arrived (the workers are killed first).
     """
     rows: list[dict[str, Any] | None] = [None] * len(jobs)
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=max(1, min(workers, len(jobs) or 1)), mp_context=ctx) as ex:
+    shm_prefix = f"{os.environ.get(SHM_PREFIX_ENV, 'hil')}-bench{os.getpid()}"
+    ex = ProcessPoolExecutor(max_workers=max(1, min(workers, len(jobs) or 1)), mp_context=ctx,
+                             initializer=_worker_init, initargs=(shm_prefix,))
+    stops = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT)
+    got: list[int] = []
+
+    def _on_signal(signum: int, _frame: Any) -> None:
+        got.append(signum)
+        raise Interrupted(signal.Signals(signum).name)
+
+    old = {s: signal.signal(s, _on_signal) for s in stops}
+    clean = False
+    try:
         pending: dict[Future[dict[str, Any]], int] = {ex.submit(run_job, j): i for i, j in enumerate(jobs)}
         done_n = 0
         while pending:
-            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            done, _ = wait(pending, timeout=stall_timeout_s, return_when=FIRST_COMPLETED)
+            if not done:
+                left = ", ".join(f"{jobs[i].rig} / {jobs[i].scenario.name} / {jobs[i].controller}"
+                                 for i in sorted(pending.values())[:4])
+                raise RuntimeError(f"no bench run finished for {stall_timeout_s:g} s (--stall-timeout): a worker "
+                                   f"is stopped or hung; runs left: {left}{' ...' if len(pending) > 4 else ''}")
             for fut in done:
                 i = pending.pop(fut)
                 try:
                     rows[i] = fut.result()
                 except Exception as err:
-                    for other in pending:
-                        other.cancel()
                     j = jobs[i]
                     raise RuntimeError(f"bench run {j.rig} / {j.scenario.name} / {j.controller} failed: "
                                        f"{type(err).__name__}: {err}") from err
                 done_n += 1
                 if progress is not None:
                     progress.update(done_n)
+        clean = True
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        if clean:
+            ex.shutdown(wait=True)
+        else:
+            _kill_workers(ex)
+            _remove_blocks(shm_prefix)
     return [r for r in rows if r is not None]
+
+
+def _lock_dir(out_dir: str) -> int:
+    """An exclusive lock on ``DIR/.bench.lock`` (released when the process ends), or ConfigError."""
+    path = os.path.join(out_dir, ".bench.lock")
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+        os.close(fd)
+        raise ConfigError(out_dir, "--out", out_dir, f"a directory no other hil bench is writing to "
+                          f"(pid {holder} holds {path})") from None
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+    return fd
 
 
 def _json_default(v: Any) -> Any:
@@ -209,8 +309,6 @@ def json_rows(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``hil bench``; returns the exit status."""
-    from hil.bench_report import write_plots, write_report
-
     ap = argparse.ArgumentParser(prog="hil bench", description=__doc__.splitlines()[0])
     ap.add_argument("--rig", action="append", default=[], metavar="FILE",
                     help="a rig file with a [bench] table (repeatable; default every deploy/rigs/*.toml with one)")
@@ -220,9 +318,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--json", default=None, metavar="FILE", help="write one object per row here")
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, metavar="N", help="parallel runs (default: cores)")
     ap.add_argument("--no-plots", action="store_true", help="skip the PNGs")
+    ap.add_argument("--stall-timeout", type=float, default=600.0, metavar="S",
+                    help="give up when no run has finished for this long (default 600 s)")
     a = ap.parse_args(argv)
     if a.jobs < 1:
         print(f"hil: bench: --jobs {a.jobs}: expected at least 1", file=sys.stderr)
+        return 2
+    if not a.stall_timeout > 0.0:
+        print(f"hil: bench: --stall-timeout {a.stall_timeout}: expected a number of seconds > 0", file=sys.stderr)
         return 2
     names = [c for c in (a.controllers or "").split(",") if c] or None
     try:
@@ -231,21 +334,47 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"hil: bench: no rig with a [bench] table in {RIGS_DIR}", file=sys.stderr)
             return 2
         os.makedirs(os.path.join(a.out, "runs"), exist_ok=True)
-        jobs = plan(rigs, names, a.out)
+        lock = _lock_dir(a.out)
     except ConfigError as err:
         print(f"hil: config error: {err}", file=sys.stderr)
         return 2
     except OSError as err:
-        print(f"hil: bench: cannot write to {a.out}: {err.strerror or err}", file=sys.stderr)
+        print(f"hil: bench: --out {a.out}: cannot write there ({err.strerror or err})", file=sys.stderr)
+        return 2
+    try:
+        return _bench(a, rigs, names)
+    finally:
+        os.close(lock)  # the flock goes with it
+
+
+def _bench(a: argparse.Namespace, rigs: list[str], names: list[str] | None) -> int:
+    """The bench once its DIR is locked."""
+    from hil.bench_report import write_plots, write_report
+
+    if a.json:
+        # checked now, not after the runs: figures that cannot be written are a bench wasted
+        parent = os.path.dirname(os.path.abspath(a.json))
+        if (not os.path.isdir(parent) or not os.access(parent, os.W_OK) or os.path.isdir(a.json)
+                or (os.path.exists(a.json) and not os.access(a.json, os.W_OK))):
+            print(f"hil: bench: --json {a.json}: expected a file that can be written (in an existing, "
+                  "writable directory)", file=sys.stderr)
+            return 2
+    try:
+        jobs = plan(rigs, names, a.out)
+    except ConfigError as err:
+        print(f"hil: config error: {err}", file=sys.stderr)
         return 2
     benches = {load_config(r).name: load_config(r).bench for r in rigs}
     t0 = time.perf_counter()
     with Progress("bench", len(jobs)) as prog:
         try:
-            rows = run_bench(jobs, a.jobs, prog)
+            rows = run_bench(jobs, a.jobs, prog, stall_timeout_s=a.stall_timeout)
         except RuntimeError as err:
             print(f"hil: {err}", file=sys.stderr)
             return 1
+        except Interrupted as sig:
+            print(f"hil: bench: stopped by {sig}: the runs were killed and no bench.md written", file=sys.stderr)
+            return 130
     wall = time.perf_counter() - t0
     annotate(rows, benches)  # type: ignore[arg-type]
     plots = {} if a.no_plots else write_plots(rows, a.out)
@@ -255,4 +384,3 @@ def main(argv: Sequence[str] | None = None) -> int:
             json.dump(json_rows(rows), fh, indent=1, default=_json_default)
     print(f"hil: bench: {len(rows)} runs in {wall:.1f} s ({a.jobs} jobs): {md}")
     return 0
-
