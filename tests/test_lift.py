@@ -79,3 +79,25 @@ def test_bad_lifts_name_the_key() -> None:
     ])
     with pytest.raises(ConfigError):
         rig({"task": {"lifts": [{"t_s": -1.0, "until_s": 3.0}], "lift_m": 0.001}})
+
+
+def test_a_lift_on_a_torque_axis_is_held_by_the_runtimes_position_hold(tmp_path: Path) -> None:
+    from hil.config import load_config
+
+    rig0 = str(Path(DEFAULT_RIG).parent / "seed000.toml")
+    cfg = load_config(rig0, ["task.lifts=[{t_s=2.0, until_s=2.9}]", "task.lift_m=0.002", 'controller.name="baseline"',
+                             "telemetry.enabled=false"])
+    path = tmp_path / "torque.mcap"
+    assert run(cfg, lockstep=True, duration_s=4.5, record_path=str(path)) == 0
+    rec = read_mcap(path)
+    ev = rec["/event"]
+    t0 = next(e["t"] for e in ev if e["kind"] == "mode" and e["mode"] == "approach")
+    names = [e["mode"] for e in ev if e["kind"] == "mode"]
+    assert names[:5] == ["approach", "contact", "lift", "approach", "contact"], names
+    t, x, f_true = _cols(rec, "t", "x", "f_true")
+    tt = t - t0
+    before = x[np.nonzero(tt < 2.0)[0][-1]]
+    lifted = (tt > 2.5) & (tt < 2.89)  # before the feed starts (3 s): the sheet stands still under the tool
+    # off the sheet, about lift_m back (the hold's PD settles within ~0.5 mm of its target here)
+    assert np.all(f_true[lifted] == 0.0)
+    assert abs(float(np.mean(x[lifted])) - (before - LIFT_M)) < 0.7e-3
