@@ -45,8 +45,9 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 from sim_devices.faults import FaultSpec, check_devices, make_fault, parse_fault
+from sim_devices.scenario_parts import axis_table, check_twins_and_sensor, number
 from sim_devices.surfaces import stiffness_profile_from_config, surface_from_config
-from sim_devices.twins import TWIN_KINDS, check_twin_params, kind_class
+from sim_devices.twins import TWIN_KINDS, check_twin_params
 
 PLANTS = ("force_axis", "xy_table", "microscale", "moving_target", "writing_board")
 #: the drive kinds each plant's force axis takes
@@ -137,17 +138,6 @@ _KEYS = {
                    "traverse_m", "noise_std_N", "ft_offset_N"),
     "xy_table": ("start_gap_m", "stiffness_N_per_m", "damping_Ns_per_m", "noise_std_N", "ft_offset_N", "step_s"),
 }
-_AXIS_LIMITS: dict[str, tuple[float, float]] = {
-    "bandwidth_hz": (0.1, 1000.0),
-    "damping_ratio": (0.05, 10.0),
-    "delay_s": (0.0, 0.1),
-}
-
-
-def _num(key: str, v: Any, lo: float, hi: float) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)) or not lo <= float(v) <= hi:
-        raise ValueError(f"{key} = {v!r}: expected a number in [{lo:g}, {hi:g}]")
-    return float(v)
 
 
 def _faults(fl: Any) -> list[FaultSpec]:
@@ -159,13 +149,13 @@ def _faults(fl: Any) -> list[FaultSpec]:
             raise ValueError(f"faults.{k} = {v!r}: expected one of {', '.join(known)} (unknown key)")
     out: list[FaultSpec] = []
     if "ft_silent_at_s" in fl:
-        out.append(make_fault("ft", "silent", None, _num("faults.ft_silent_at_s", fl["ft_silent_at_s"], 0.0, 1.0e6),
+        out.append(make_fault("ft", "silent", None, number("faults.ft_silent_at_s", fl["ft_silent_at_s"], 0.0, 1.0e6),
                               where="faults.ft_silent_at_s"))
     code = fl.get("axis_fault_code", 0x2310)
     if isinstance(code, bool) or not isinstance(code, int) or not 0 < code <= 0xFFFF:
         raise ValueError(f"faults.axis_fault_code = {code!r}: expected a CiA 402 error code in [1, 0xFFFF]")
     if "axis_fault_at_s" in fl:
-        out.append(make_fault("axis", "fault", code, _num("faults.axis_fault_at_s", fl["axis_fault_at_s"], 0.0, 1.0e6),
+        out.append(make_fault("axis", "fault", code, number("faults.axis_fault_at_s", fl["axis_fault_at_s"], 0.0, 1.0e6),
                               where="faults.axis_fault_at_s"))
     inject = fl.get("inject", [])
     if not isinstance(inject, list) or not all(isinstance(x, str) for x in inject):
@@ -220,13 +210,8 @@ def check_scenario(d: Mapping[str, Any], seed: int | None = None, faults: tuple[
         stiffness_profile_from_config(prof)  # its ValueError names stiffness_profile.<key>
         kw["stiffness_profile"] = dict(prof)
     if plant == "force_axis" and "axis" in d:
-        ax = d.pop("axis")
-        if not isinstance(ax, Mapping):
-            raise ValueError(f"axis = {ax!r}: expected a table with bandwidth_hz, damping_ratio, delay_s")
-        for k, v in ax.items():
-            if k not in _AXIS_LIMITS:
-                raise ValueError(f"axis.{k} = {v!r}: expected one of {', '.join(_AXIS_LIMITS)} (unknown key)")
-            kw[f"axis_{k}"] = _num(f"axis.{k}", v, *_AXIS_LIMITS[k])
+        for k, v in axis_table("axis", d.pop("axis")).items():
+            kw[f"axis_{k}"] = v
     if plant == "xy_table":
         tw = d.pop("twins", {})
         if not isinstance(tw, Mapping):
@@ -240,7 +225,7 @@ def check_scenario(d: Mapping[str, Any], seed: int | None = None, faults: tuple[
             extra = "axis, stiffness_profile, " if plant == "force_axis" else "twins, "
             raise ValueError(f"{k} = {v!r}: expected one of plant, seed, surface, {extra}faults, {', '.join(keys)} "
                              f"(unknown key for plant {plant!r})")
-        kw[k] = _num(k, v, *_LIMITS[k])
+        kw[k] = number(k, v, *_LIMITS[k])
     if binding is not None:
         _check_binding(plant, binding, kw, injections)
     cls = Scenario if plant == "force_axis" else XyScenario
@@ -278,15 +263,7 @@ def _check_writing_board(d: dict[str, Any], kw: dict[str, Any], injections: list
 
 
 def _check_binding(plant: str, b: Binding, kw: dict[str, Any], injections: list[FaultSpec]) -> None:
-    kinds = b.kinds
-    for name, kind in kinds.items():
-        if kind not in TWIN_KINDS:
-            raise ValueError(f"plant = {plant!r}: expected devices with simulated twins ({', '.join(TWIN_KINDS)}); "
-                             f"device {name} is a {kind}")
-    if not kind_class(kinds[b.sensor]).sensor:
-        sensors = [k for k in TWIN_KINDS if kind_class(k).sensor]
-        raise ValueError(f"plant = {plant!r}: expected a force sensor of kind {' or '.join(sensors)} on the force "
-                         f"axis (device {b.sensor} is a {kinds[b.sensor]})")
+    kinds = check_twins_and_sensor(plant, b)
     allowed = FORCE_DRIVE_KINDS[plant]
     if kinds[b.drive] not in allowed:
         raise ValueError(f"plant = {plant!r}: expected the force axis commanding a {' or '.join(allowed)} drive "

@@ -46,6 +46,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from sim_devices.faults import FaultSpec
+from sim_devices.scenario_parts import AXIS_LIMITS, axis_table, check_twins_and_sensor, number
 
 #: largest board tilt about either in-plane axis, rad (20 degrees: see the module docstring)
 MAX_TILT_RAD = 0.35
@@ -111,12 +112,6 @@ LIMITS: dict[str, tuple[float, float]] = {
     "noise_std_N": (0.0, 100.0),
     "ft_offset_N": (-1000.0, 1000.0),
 }
-#: ``axis`` key -> (lo, hi)
-AXIS_LIMITS: dict[str, tuple[float, float]] = {
-    "bandwidth_hz": (0.1, 1000.0),
-    "damping_ratio": (0.05, 10.0),
-    "delay_s": (0.0, 0.1),
-}
 #: ``waves`` entry key -> (lo, hi, default or None when required)
 WAVE_KEYS: dict[str, tuple[float, float, float | None]] = {
     "amplitude_m": (0.0, 0.01, None),
@@ -124,12 +119,6 @@ WAVE_KEYS: dict[str, tuple[float, float, float | None]] = {
     "direction_rad": (-2.0 * math.pi, 2.0 * math.pi, 0.0),
     "phase_rad": (-2.0 * math.pi, 2.0 * math.pi, 0.0),
 }
-
-
-def _num(key: str, v: Any, lo: float, hi: float) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)) or not lo <= float(v) <= hi:
-        raise ValueError(f"{key} = {v!r}: expected a number in [{lo:g}, {hi:g}]")
-    return float(v)
 
 
 def _waves(raw: Any) -> tuple[tuple[float, float, float, float], ...]:
@@ -147,7 +136,7 @@ def _waves(raw: Any) -> tuple[tuple[float, float, float, float], ...]:
         for k, (lo, hi, default) in WAVE_KEYS.items():
             if k not in w and default is None:
                 raise ValueError(f"waves.{i}.{k} = None: expected a number in [{lo:g}, {hi:g}] (required)")
-            vals.append(_num(f"waves.{i}.{k}", w.get(k, default), lo, hi))
+            vals.append(number(f"waves.{i}.{k}", w.get(k, default), lo, hi))
         out.append((vals[0], vals[1], vals[2], vals[3]))
     return tuple(out)
 
@@ -159,14 +148,10 @@ def check_board(d: Mapping[str, Any], kw: dict[str, Any]) -> dict[str, Any]:
         if k == "waves":
             kw["waves"] = _waves(v)
         elif k == "axis":
-            if not isinstance(v, Mapping):
-                raise ValueError(f"axis = {v!r}: expected a table with {', '.join(AXIS_LIMITS)}")
-            for ak, av in v.items():
-                if ak not in AXIS_LIMITS:
-                    raise ValueError(f"axis.{ak} = {av!r}: expected one of {', '.join(AXIS_LIMITS)} (unknown key)")
-                kw[f"axis_{ak}"] = _num(f"axis.{ak}", av, *AXIS_LIMITS[ak])
+            for ak, av in axis_table("axis", v).items():
+                kw[f"axis_{ak}"] = av
         elif k in LIMITS:
-            kw[k] = _num(k, v, *LIMITS[k])
+            kw[k] = number(k, v, *LIMITS[k])
         else:
             raise ValueError(f"{k} = {v!r}: expected one of plant, seed, faults, waves, axis, {', '.join(LIMITS)} "
                              f"(unknown key for plant 'writing_board')")
@@ -186,16 +171,7 @@ def board_devices(b: Any) -> tuple[str, str]:
 def check_board_binding(b: Any) -> None:
     """The devices of a ``writing_board`` rig: an F/T sensor with a twin, the force axis and two
     motion axes each on an ``ethercat`` CSP drive, nothing else. Raises ValueError naming the device."""
-    from sim_devices.twins import TWIN_KINDS, kind_class
-
-    kinds = b.kinds
-    for name, kind in kinds.items():
-        if kind not in TWIN_KINDS:
-            raise ValueError(f"plant = 'writing_board': expected devices with simulated twins ({', '.join(TWIN_KINDS)}); "
-                             f"device {name} is a {kind}")
-    if not kind_class(kinds[b.sensor]).sensor:
-        raise ValueError(f"plant = 'writing_board': expected an F/T sensor on the force axis (device {b.sensor} is a "
-                         f"{kinds[b.sensor]})")
+    kinds = check_twins_and_sensor("writing_board", b)
     u, v = board_devices(b)
     for role, name in (("the force axis", b.drive), ("motion axis u", u), ("motion axis v", v)):
         if kinds[name] != "ethercat":

@@ -38,12 +38,12 @@ Decisions taken here:
 """
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 from sim_devices.faults import FaultSpec, check_devices
+from sim_devices.scenario_parts import axis_table, check_twins_and_sensor, number
 
 #: key -> (lo, hi) of every number of the table
 LIMITS: dict[str, tuple[float, float]] = {
@@ -54,11 +54,6 @@ LIMITS: dict[str, tuple[float, float]] = {
     "ft_offset_N": (-1000.0, 1000.0),
 }
 #: the keys of an inner-loop table (``axis``, ``target_axis``) and their ranges, as the default rig's
-AXIS_LIMITS: dict[str, tuple[float, float]] = {
-    "bandwidth_hz": (0.1, 1000.0),
-    "damping_ratio": (0.05, 10.0),
-    "delay_s": (0.0, 0.1),
-}
 #: the inner-loop tables: key -> field prefix of ``TargetScenario``
 AXIS_TABLES = {"axis": "axis", "target_axis": "target"}
 
@@ -86,12 +81,6 @@ class TargetScenario:
     binding: Any = None
 
 
-def _num(key: str, v: Any, lo: float, hi: float) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)) or not lo <= float(v) <= hi:
-        raise ValueError(f"{key} = {v!r}: expected a number in [{lo:g}, {hi:g}]")
-    return float(v)
-
-
 def check_target(d: Mapping[str, Any], kw: dict[str, Any]) -> dict[str, Any]:
     """Validate the plant's own keys of a ``moving_target`` table into ``kw``.
 
@@ -107,14 +96,10 @@ def check_target(d: Mapping[str, Any], kw: dict[str, Any]) -> dict[str, Any]:
     """
     for k, v in d.items():
         if k in AXIS_TABLES:
-            if not isinstance(v, Mapping):
-                raise ValueError(f"{k} = {v!r}: expected a table with {', '.join(AXIS_LIMITS)}")
-            for ak, av in v.items():
-                if ak not in AXIS_LIMITS:
-                    raise ValueError(f"{k}.{ak} = {av!r}: expected one of {', '.join(AXIS_LIMITS)} (unknown key)")
-                kw[f"{AXIS_TABLES[k]}_{ak}"] = _num(f"{k}.{ak}", av, *AXIS_LIMITS[ak])
+            for ak, av in axis_table(k, v).items():
+                kw[f"{AXIS_TABLES[k]}_{ak}"] = av
         elif k in LIMITS:
-            kw[k] = _num(k, v, *LIMITS[k])
+            kw[k] = number(k, v, *LIMITS[k])
         else:
             raise ValueError(f"{k} = {v!r}: expected one of plant, seed, faults, {', '.join(AXIS_TABLES)}, "
                              f"{', '.join(LIMITS)} (unknown key for plant 'moving_target')")
@@ -123,17 +108,7 @@ def check_target(d: Mapping[str, Any], kw: dict[str, Any]) -> dict[str, Any]:
 
 def check_target_binding(b: Any, injections: tuple[FaultSpec, ...]) -> None:
     """The devices of a ``moving_target`` rig (module docstring). Raises ValueError naming the device."""
-    from sim_devices.twins import TWIN_KINDS, kind_class
-
-    kinds: dict[str, str] = b.kinds
-    for name, kind in kinds.items():
-        if kind not in TWIN_KINDS:
-            raise ValueError(f"plant = 'moving_target': expected devices with simulated twins ({', '.join(TWIN_KINDS)}); "
-                             f"device {name} is a {kind}")
-    if not kind_class(kinds[b.sensor]).sensor:
-        sensors = [k for k in TWIN_KINDS if kind_class(k).sensor]
-        raise ValueError(f"plant = 'moving_target': expected a force sensor of kind {' or '.join(sensors)} on the force "
-                         f"axis (device {b.sensor} is a {kinds[b.sensor]})")
+    kinds = check_twins_and_sensor("moving_target", b)
     if kinds[b.drive] != "ethercat":
         raise ValueError(f"plant = 'moving_target': expected the force axis commanding an ethercat drive (CSP; "
                          f"device {b.drive} is a {kinds[b.drive]})")

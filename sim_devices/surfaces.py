@@ -64,6 +64,36 @@ def check_number(name: str, value: object, lo: float, hi: float, *, lo_open: boo
 
 
 
+def shaped_table(name: str, d: object, shapes: Mapping[str, tuple[tuple[str, ...], tuple[str, ...]]],
+                 expected: str) -> tuple[str, dict[str, object]]:
+    """A ``{ shape = ..., <that shape's keys> }`` config table: its shape and keyword arguments.
+
+    Args:
+        name: the table's key, for messages (``surface``, ``stiffness_profile``).
+        d: the table.
+        shapes: shape -> (required keys, optional keys).
+        expected: what a table looks like, for the message when ``d`` is not one.
+
+    Raises:
+        ValueError: ``<name>.<key> = <value>: expected ...`` for a missing or unknown shape or key.
+    """
+    if not isinstance(d, Mapping):
+        raise ValueError(f"{name} = {d!r}: expected {expected}")
+    shape = d.get("shape")
+    if shape not in shapes:
+        raise ValueError(f"{name}.shape = {shape!r}: expected one of {', '.join(map(repr, shapes))}")
+    required, optional = shapes[shape]
+    allowed = ("shape", *required, *optional)
+    for key in d:
+        if key not in allowed:
+            raise ValueError(f"{name}.{key} = {d[key]!r}: expected one of {', '.join(allowed)} "
+                             f"(unknown key for shape {shape!r})")
+    for key in required:
+        if key not in d:
+            raise ValueError(f"{name}.{key} = (missing): expected it for shape {shape!r}")
+    return str(shape), {k: d[k] for k in (*required, *optional) if k in d}
+
+
 class Surface(Protocol):
     """A surface along the force axis as a function of the traverse coordinate."""
 
@@ -201,21 +231,7 @@ def surface_from_config(d: Mapping[str, object]) -> Surface:
         ValueError: not a mapping, unknown or missing shape or key, or a bad value; the message
             names the key, the value and what was expected.
     """
-    if not isinstance(d, Mapping):
-        raise ValueError(f"surface = {d!r}: expected a table with a 'shape' key")
-    shape = d.get("shape")
-    if shape not in _SHAPE_KEYS:
-        raise ValueError(f"surface.shape = {shape!r}: expected one of {', '.join(map(repr, _SHAPE_KEYS))}")
-    required, optional = _SHAPE_KEYS[shape]
-    allowed = ("shape", *required, *optional)
-    for key in d:
-        if key not in allowed:
-            raise ValueError(f"surface.{key} = {d[key]!r}: unknown key for shape {shape!r}; "
-                             f"expected one of {', '.join(allowed)}")
-    for key in required:
-        if key not in d:
-            raise ValueError(f"surface.{key} is missing: expected it for shape {shape!r}")
-    kwargs = {k: d[k] for k in (*required, *optional) if k in d}
+    shape, kwargs = shaped_table("surface", d, _SHAPE_KEYS, 'a table with a \'shape\' key')
     try:
         if shape == "flat":
             return FlatSurface(**kwargs)  # type: ignore[arg-type]
@@ -357,23 +373,8 @@ def stiffness_profile_from_config(d: Mapping[str, object]) -> StiffnessProfile:
         ValueError: not a mapping, unknown or missing shape or key, or a bad value; the message
             reads ``stiffness_profile.<key> = <value>: expected ...``.
     """
-    if not isinstance(d, Mapping):
-        raise ValueError(f"stiffness_profile = {d!r}: expected a table such as "
-                         "{ shape = \"sine\", amplitude = 0.3, wavelength_m = 0.02 }")
-    shape = d.get("shape")
-    if shape not in _PROFILE_KEYS:
-        raise ValueError(f"stiffness_profile.shape = {shape!r}: expected one of "
-                         f"{', '.join(map(repr, _PROFILE_KEYS))}")
-    required, optional = _PROFILE_KEYS[shape]
-    allowed = ("shape", *required, *optional)
-    for key in d:
-        if key not in allowed:
-            raise ValueError(f"stiffness_profile.{key} = {d[key]!r}: expected one of {', '.join(allowed)} "
-                             f"(unknown key for shape {shape!r})")
-    for key in required:
-        if key not in d:
-            raise ValueError(f"stiffness_profile.{key} = (missing): expected it for shape {shape!r}")
-    kwargs = {k: d[k] for k in (*required, *optional) if k in d}
+    shape, kwargs = shaped_table("stiffness_profile", d, _PROFILE_KEYS,
+                                 'a table such as { shape = "sine", amplitude = 0.3, wavelength_m = 0.02 }')
     try:
         if shape == "uniform":
             return UniformStiffness()

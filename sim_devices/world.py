@@ -49,6 +49,34 @@ NOISE_BLOCK = 1000
 _NO_NOISE = (0.0,) * 6
 
 
+#: the F/T sensor's static offsets off the force axis (N, N, N, N·m, N·m, N·m): a few hundred grams
+#: on the off axes; the axis's own is the scenario's ``ft_offset_N``
+SENSOR_OFFSET_OFF_AXIS = (0.02 * 9.80665, -0.03 * 9.80665, 0.0, 0.001 * 9.80665, -0.0005 * 9.80665, 0.0002 * 9.80665)
+
+
+def axis_substep_s(delay_s: float) -> float:
+    """The integration step of a ``PositionAxis`` with this setpoint delay: one device step when the
+    delay is a whole number of them, else ``PHYSICS_SUBSTEP_S``.
+
+    ``PositionAxis`` is exact for any step (zero-order hold on the delayed setpoint); a sub-step
+    only places where a delayed setpoint takes effect (the first step starting at or after
+    ``t_set + delay_s``). Setpoints arrive on the device-step grid, so with a delay on that grid a
+    whole device step is exact, and ten times cheaper (the world is most of a lockstep tick).
+    """
+    per = delay_s / DEVICE_STEP_S
+    return DEVICE_STEP_S if abs(per - round(per)) < 1e-9 else PHYSICS_SUBSTEP_S
+
+
+def advance_axis(axis: PositionAxis, t_s: float, h_s: float) -> None:
+    """Integrate ``axis`` up to ``t_s`` in steps of ``h_s`` (a shorter last one)."""
+    n = round((t_s - axis.t_s) / h_s)
+    for _ in range(n):
+        axis.step(h_s)
+    rest = t_s - axis.t_s
+    if rest > 1e-12:
+        axis.step(rest)
+
+
 class WorldBase:
     """What every plant's world shares: the twins by device name, the fault schedule, the clock."""
 
@@ -80,6 +108,21 @@ class WorldBase:
         except BaseException:
             self.close()
             raise
+
+    def _sensor_offset(self, ft_offset_N: float) -> tuple[float, ...]:
+        """The sensor twin's static offsets: ``SENSOR_OFFSET_OFF_AXIS`` with ``ft_offset_N`` on the axis."""
+        offset = list(SENSOR_OFFSET_OFF_AXIS)
+        offset[self.binding.component] = ft_offset_N
+        return tuple(offset)
+
+    @staticmethod
+    def _csp_step(axis: PositionAxis, slave: Any, t_s: float, h_s: float) -> None:
+        """One device step of a CSP drive: its axis up to ``t_s``, the slave's cycle, its new demand."""
+        advance_axis(axis, t_s, h_s)
+        slave.position_actual_m = axis.x_m
+        slave.cycle(t_s)
+        demand = slave.position_demand_m
+        axis.set_target(axis.x_m if demand is None else demand)
 
     @property
     def endpoints(self) -> dict[str, Any]:
@@ -169,9 +212,7 @@ class ForceAxisWorld(WorldBase):
         )
         self.plant = ForceAxisPlant(self.axis, self.env, substep_s=PHYSICS_SUBSTEP_S)
         # the sensor's static offset: a few hundred grams on the off axes, the scenario's on the axis
-        offset = [0.02 * 9.80665, -0.03 * 9.80665, 0.0, 0.001 * 9.80665, -0.0005 * 9.80665, 0.0002 * 9.80665]
-        offset[self.binding.component] = sc.ft_offset_N
-        self._make_twins(tuple(offset))
+        self._make_twins(self._sensor_offset(sc.ft_offset_N))
         self.slave = self.twins[self.binding.drive].twin
         self.slave.position_actual_m = 0.0
 

@@ -28,7 +28,7 @@ Decisions taken here:
 * Integration: ``PositionAxis`` is exact for a piecewise-constant setpoint, which changes only at
   the steps (each demand taken at a SYNC0) and lands ``delay_s`` later. With ``delay_s`` a whole
   number of steps one exact step per world step is exact (the default); otherwise the axes take
-  ``SUBSTEPS_FOR_DELAY`` sub-steps per step, so a delay lands on the nearest 0.1 ms. One step
+  0.1 ms sub-steps (``sim_devices.world.axis_substep_s``), so a delay lands on the nearest 0.1 ms. One step
   instead of ten takes ~70 us off every 1 ms step of three axes (measured: 3.4 us a step()).
 * The board's height is counted from the pen's start: ``x_board(0, 0) = x_pen(0) + start_gap_m``,
   the waves taken relative to their value at the start point.
@@ -42,15 +42,10 @@ from typing import Any
 
 from sim_devices.physics import PositionAxis
 from sim_devices.scenario_board import BoardScenario, board_devices
-from sim_devices.world import WorldBase
+from sim_devices.world import WorldBase, axis_substep_s
 
 #: standard gravity, m/s^2
 G0_MPS2 = 9.80665
-#: sub-steps per world step when the axes' delay is not a whole number of steps
-SUBSTEPS_FOR_DELAY = 10
-#: the sensor's static offsets off the axis (N, N, N, N·m, N·m, N·m): a few hundred grams, as the
-#: default rig's world has them (sim_devices.world.ForceAxisWorld); the axis's own is the scenario's
-_OFF_AXIS_OFFSET = (0.02 * 9.80665, -0.03 * 9.80665, 0.0, 0.001 * 9.80665, -0.0005 * 9.80665, 0.0002 * 9.80665)
 
 
 class BoardSurface:
@@ -114,14 +109,11 @@ class BoardWorld(WorldBase):
         self.x_axis = self.axes[b.drive]
         self.u_axis = self.axes[self.u_name]
         self.v_axis = self.axes[self.v_name]
-        ratio = sc.axis_delay_s / self.step_s
-        self._substeps = 1 if abs(ratio - round(ratio)) < 1e-9 else SUBSTEPS_FOR_DELAY
+        self._h = axis_substep_s(sc.axis_delay_s)
         self.board = BoardSurface(self.x_axis.x_m + sc.start_gap_m, sc.tilt_u_rad, sc.tilt_v_rad, sc.waves)
         #: the tool's weight along the axis, N (the sensor reads the contact force minus it)
         self.weight_along_axis_N = sc.tool_mass_kg * G0_MPS2 * math.cos(sc.axis_tilt_rad)
-        offset = list(_OFF_AXIS_OFFSET)
-        offset[b.component] = sc.ft_offset_N
-        self._make_twins(tuple(offset))
+        self._make_twins(self._sensor_offset(sc.ft_offset_N))
         self.slaves = {name: self.twins[name].twin for name in self.axes}
         for name, axis in self.axes.items():
             self.slaves[name].position_actual_m = axis.x_m
@@ -151,22 +143,9 @@ class BoardWorld(WorldBase):
         p_dot = self.x_axis.v_mps - (gu * u.v_mps + gv * v.v_mps)
         return max(0.0, sc.stiffness_N_per_m * p + sc.damping_Ns_per_m * p_dot)
 
-    def _advance(self, axis: PositionAxis, t_s: float) -> None:
-        n = self._substeps
-        h = (t_s - axis.t_s) / n
-        if h <= 0.0:
-            return
-        for _ in range(n):
-            axis.step(h)
-
     def _step(self, tk: float) -> None:
         for name, axis in self.axes.items():
-            self._advance(axis, tk)
-            slave = self.slaves[name]
-            slave.position_actual_m = axis.x_m
-            slave.cycle(tk)
-            demand = slave.position_demand_m
-            axis.set_target(axis.x_m if demand is None else demand)
+            self._csp_step(axis, self.slaves[name], tk, self._h)
         self.faults.step(tk, self.twins)
         self._f = self._contact()
         self._sense(tk, self._f - self.weight_along_axis_N)

@@ -15,8 +15,8 @@ Two CSP drives over EtherCAT (``sim_devices.ethercat_twin``) and a force sensor 
   moves as the second drive really moves, lag and delay included.
 
 One world step is 1 ms (the KWR75 frame period and both slaves' SYNC0): both axes are integrated
-to the step (``_substep_s``), each slave's cycle latches its position actual and
-hands its newest demand to its axis, the faults fire, and the sensor takes one sample of the true
+to the step (``sim_devices.world.axis_substep_s``), each slave's cycle latches its position
+actual and hands its newest demand to its axis, the faults fire, and the sensor takes one sample of the true
 contact force plus noise.
 
 Decisions taken here:
@@ -41,35 +41,7 @@ from typing import Any
 
 from sim_devices.physics import PositionAxis
 from sim_devices.scenario_target import TargetScenario
-from sim_devices.world import DEVICE_STEP_S, PHYSICS_SUBSTEP_S, WorldBase
-
-#: the sensor's static offsets off the axis (N, N, N, N·m, N·m, N·m): a few hundred grams, as the
-#: default rig's world has them (sim_devices.world.ForceAxisWorld); the axis's own is the scenario's
-_OFF_AXIS_OFFSET = (0.02 * 9.80665, -0.03 * 9.80665, 0.0, 0.001 * 9.80665, -0.0005 * 9.80665, 0.0002 * 9.80665)
-
-
-def _substep_s(delay_s: float) -> float:
-    """The integration step of an axis with this setpoint delay: one device step when the delay is
-    a whole number of them, else ``PHYSICS_SUBSTEP_S``.
-
-    ``PositionAxis`` is exact for any step (zero-order hold on the delayed setpoint); a sub-step
-    only places where a delayed setpoint takes effect (the first step starting at or after
-    ``t_set + delay_s``). Setpoints arrive on the device-step grid, so with a delay on that grid a
-    whole device step is exact, and ten times cheaper (the world is most of a lockstep tick).
-    """
-    per = delay_s / DEVICE_STEP_S
-    return DEVICE_STEP_S if abs(per - round(per)) < 1e-9 else PHYSICS_SUBSTEP_S
-
-
-def _advance(axis: PositionAxis, t_s: float, h_s: float) -> None:
-    """Integrate ``axis`` up to ``t_s`` in steps of ``h_s`` (a shorter last one)."""
-    n = round((t_s - axis.t_s) / h_s)
-    for _ in range(n):
-        axis.step(h_s)
-    rest = t_s - axis.t_s
-    if rest > 1e-12:
-        axis.step(rest)
-
+from sim_devices.world import WorldBase, axis_substep_s
 
 class TargetWorld(WorldBase):
     """A CSP force axis, a CSP target drive and the spring target between them (module docstring)."""
@@ -89,10 +61,8 @@ class TargetWorld(WorldBase):
                                  delay_s=sc.axis_delay_s, x0_m=0.0)
         self.target_axis = PositionAxis(bandwidth_hz=sc.target_bandwidth_hz, damping_ratio=sc.target_damping_ratio,
                                         delay_s=sc.target_delay_s, x0_m=0.0)
-        self._h = (_substep_s(sc.axis_delay_s), _substep_s(sc.target_delay_s))
-        offset = list(_OFF_AXIS_OFFSET)
-        offset[b.component] = sc.ft_offset_N
-        self._make_twins(tuple(offset))
+        self._h = (axis_substep_s(sc.axis_delay_s), axis_substep_s(sc.target_delay_s))
+        self._make_twins(self._sensor_offset(sc.ft_offset_N))
         self.slave = self.twins[b.drive].twin
         self.target_slave = self.twins[b.feed].twin
         self.slave.position_actual_m = self.axis.x_m
@@ -117,11 +87,7 @@ class TargetWorld(WorldBase):
 
     def _step(self, tk: float) -> None:
         for axis, slave, h in ((self.axis, self.slave, self._h[0]), (self.target_axis, self.target_slave, self._h[1])):
-            _advance(axis, tk, h)
-            slave.position_actual_m = axis.x_m
-            slave.cycle(tk)
-            demand = slave.position_demand_m
-            axis.set_target(axis.x_m if demand is None else demand)
+            self._csp_step(axis, slave, tk, h)
         self.faults.step(tk, self.twins)
         self._f = self._contact()
         self._sense(tk, self._f)
