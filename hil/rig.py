@@ -52,7 +52,8 @@ def binding(cfg: RigConfig) -> Binding:
     fa = cfg.force_axis
     feed = cfg.motion_axes[0].command.device if cfg.motion_axes else None
     return Binding(devices={n: (d.kind, d.settings) for n, d in cfg.devices.items()}, sensor=fa.sensor.device,
-                   component=fa.component, sign=fa.sign, drive=fa.command.device, feed=feed)
+                   component=fa.component, sign=fa.sign, drive=fa.command.device, feed=feed,
+                   motion={m.name: m.command.device for m in cfg.motion_axes})
 
 
 def _world_main(*args: Any) -> None:

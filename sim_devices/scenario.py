@@ -64,7 +64,8 @@ class Binding:
         component: index of the sensed force in its wrench (force.x = 0).
         sign: +1 when the sensor reads compression positive along the axis.
         drive: the force axis's commanded device.
-        feed: the motion axis's device (xy_table), or None.
+        feed: the first motion axis's device (xy_table's feed), or None.
+        motion: every motion axis's device, by axis name (``[axes.<name>]``).
     """
 
     devices: Mapping[str, tuple[str, Any]]
@@ -73,6 +74,7 @@ class Binding:
     sign: float
     drive: str
     feed: str | None = None
+    motion: Mapping[str, str] = field(default_factory=dict)
 
     @property
     def kinds(self) -> dict[str, str]:

@@ -159,13 +159,16 @@ def check_board(d: Mapping[str, Any], kw: dict[str, Any]) -> dict[str, Any]:
 
 
 def board_devices(b: Any) -> tuple[str, str]:
-    """The ``(u, v)`` drives of a checked binding: ``u`` its feed, ``v`` the one other drive."""
-    used = {b.sensor, b.drive, b.feed}
-    others = [n for n in b.devices if n not in used]
-    if b.feed is None or len(others) != 1:
-        raise ValueError(f"plant = 'writing_board': expected two motion axes (u, v) besides the force axis, found "
-                         f"{len(others) + (b.feed is not None)}")
-    return b.feed, others[0]
+    """The ``(u, v)`` drives of a checked binding: the devices of the motion axes named ``u`` and ``v``.
+
+    By name, not by order: ``tilt_u_rad`` and the waves' directions are along ``u``, and a rig file
+    that lists ``[axes.v]`` first must not swap the board's tilts.
+    """
+    motion = dict(getattr(b, "motion", {}) or {})
+    if set(motion) != {"u", "v"}:
+        raise ValueError(f"plant = 'writing_board': expected two motion axes named u and v ([axes.u], [axes.v]: the "
+                         f"board's in-plane directions) besides the force axis, found {sorted(motion) or 'none'}")
+    return motion["u"], motion["v"]
 
 
 def check_board_binding(b: Any) -> None:
@@ -177,3 +180,7 @@ def check_board_binding(b: Any) -> None:
         if kinds[name] != "ethercat":
             raise ValueError(f"plant = 'writing_board': expected {role} on an ethercat CSP drive (device {name} is a "
                              f"{kinds[name]})")
+    extra = [n for n in kinds if n not in (b.sensor, b.drive, u, v)]
+    if extra:
+        raise ValueError(f"plant = 'writing_board': expected no device besides the sensor, the force drive and the "
+                         f"u, v drives (device {extra[0]} has no part in this plant)")

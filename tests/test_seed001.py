@@ -173,7 +173,9 @@ def test_bad_scenario_keys_are_config_errors_naming_the_key() -> None:
          "scenario.waves.1.wavelength_m", "required"),
         (_set("scenario.axis", {"bandwidth_hz": 30.0, "gain": 2.0}), "scenario.axis.gain", "unknown key"),
         (_set("scenario.axis", {"delay_s": 0.5}), "scenario.axis.delay_s", "[0, 0.1]"),
-        (_drop_v, "scenario.plant", "two motion axes (u, v)"),
+        (_drop_v, "scenario.plant", "two motion axes named u and v"),
+        (lambda d: d["devices"].update(w=dict(d["devices"]["v"], url="sim://ethercat/w")), "scenario.plant",
+         "device w has no part in this plant"),
         (_set("scenario.faults", {"inject": ["w:fault@1"]}), "scenario", "no device 'w'"),
     ])
 
@@ -189,3 +191,16 @@ def test_a_controller_removing_the_weight_itself_needs_the_rig_to_hand_it_the_we
         (ax(gravity_N=0.0), "axes.force.gravity_N", "expected -1.96133 N"),
         (ax(gravity_N=-2.5), "axes.force.gravity_N", "minus the tool weight controllers.adaptive_kalman removes"),
     ])
+
+
+def test_the_board_takes_u_and_v_by_axis_name_not_by_order() -> None:
+    from hil.rig import binding
+    from sim_devices.scenario_board import board_devices
+
+    d = _dict()
+    axes = d["axes"]
+    d["axes"] = {"force": axes["force"], "v": axes["v"], "u": axes["u"]}  # [axes.v] written first
+    assert board_devices(binding(_cfg(d))) == ("u", "v")
+    d["axes"]["u"]["command"], d["axes"]["v"]["command"] = "v/position", "u/position"  # the drives swapped
+    d["axes"]["u"]["path"], d["axes"]["v"]["path"] = axes["u"]["path"], axes["v"]["path"]
+    assert board_devices(binding(_cfg(d))) == ("v", "u")
