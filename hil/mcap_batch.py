@@ -16,6 +16,9 @@ Decisions taken here:
   an mcap release has moved any, and the recorder then falls back to ``add_message``: a new
   mcap costs speed, never a broken file (``tests/test_perf_lockstep.py`` compares the two paths
   byte for byte).
+* Only on the mcap release it was checked against (``VERIFIED_MCAP``, compared byte for byte in
+  the tests): a later release that kept the private names but changed what they mean would pass
+  the attribute checks and write a different file, so any other version takes ``add_message``.
 * The chunk is finalized exactly where ``add_message`` would finalize it (after the message
   that takes it past ``chunk_size``), so batching never changes the layout.
 """
@@ -28,6 +31,21 @@ from collections.abc import Sequence
 from typing import Any
 
 from mcap.records import MessageIndex
+
+#: the mcap releases (major.minor) whose writer internals this module was checked against
+VERIFIED_MCAP = ("1.6",)
+
+
+def _mcap_release() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return ".".join(version("mcap").split(".")[:2])
+    except PackageNotFoundError:
+        return ""
+
+
+MCAP_RELEASE = _mcap_release()
 
 #: opcode, record length, channel id, sequence, log time, publish time (MCAP "Message" record)
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")
@@ -68,6 +86,8 @@ class BatchAppender:
         Returns:
             The appender, or None (use ``Writer.add_message`` then).
         """
+        if MCAP_RELEASE not in VERIFIED_MCAP:
+            return None
         cb = getattr(writer, "_Writer__chunk_builder", None)
         stats = getattr(writer, "_Writer__statistics", None)
         if cb is None or stats is None or not callable(getattr(writer, "_Writer__maybe_finalize_chunk", None)):

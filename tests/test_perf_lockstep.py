@@ -5,6 +5,7 @@ path gives what the path it replaced gave, byte for byte or float for float.
 """
 from __future__ import annotations
 
+import io
 import json
 import math
 import random
@@ -82,10 +83,18 @@ def test_batched_samples_make_the_same_file_as_add_message(tmp_path: Path, monke
     assert [tuple(d[f] for f in FIELDS) for d in got[4:]] == rows[4:]  # every float reads back exactly
 
 
-def test_a_recorder_without_the_batch_path_still_records(tmp_path: Path) -> None:
+def test_a_recorder_without_the_batch_path_still_records(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from hil.mcap_batch import BatchAppender
 
     assert BatchAppender.for_writer(types.SimpleNamespace(), 1 << 20) is None  # an mcap that moved its internals
+    from mcap.writer import CompressionType, Writer
+
+    import hil.mcap_batch as mb
+
+    w = Writer(io.BytesIO(), chunk_size=1 << 20, compression=CompressionType.NONE)
+    assert BatchAppender.for_writer(w, 1 << 20) is not None  # the verified release
+    monkeypatch.setattr(mb, "MCAP_RELEASE", "1.7")
+    assert BatchAppender.for_writer(w, 1 << 20) is None  # a release it was not checked against
     rows = _rows(20, seed=2)
     _record(tmp_path / "a.mcap", rows, batched=False)
     assert sum(1 for t, _ in read_messages(str(tmp_path / "a.mcap")) if t == "/telemetry") == 20
