@@ -100,17 +100,18 @@ def plan(rig_paths: Sequence[str], controllers: Sequence[str] | None, out_dir: s
     """
     jobs: list[Job] = []
     runs = os.path.join(out_dir, "runs")
-    for rp in rig_paths:
-        cfg = load_config(rp)
+    cfgs = [(rp, load_config(rp)) for rp in rig_paths]
+    known = {c for _rp, cfg in cfgs for c in cfg.controllers}
+    unknown = [c for c in controllers or () if c not in known]
+    if unknown:
+        rp, cfg = cfgs[0]
+        raise ConfigError(rp, "--controllers", ",".join(unknown),
+                          f"controllers of the rigs benched (this one has {', '.join(cfg.controllers)})")
+    for rp, cfg in cfgs:
         b = cfg.bench
         if b is None:
             raise ConfigError(rp, "bench", None, "a [bench] table (the scenarios hil bench runs this rig on)")
         names = list(cfg.controllers) if not controllers else [c for c in controllers if c in cfg.controllers]
-        if controllers:
-            unknown = [c for c in controllers if not any(c in load_config(r).controllers for r in rig_paths)]
-            if unknown:
-                raise ConfigError(rp, "--controllers", ",".join(unknown),
-                                  f"controllers of the rigs benched (this one has {', '.join(cfg.controllers)})")
         if b.baseline not in names:
             names.insert(0, b.baseline)  # the baseline is always run: every row is read against it
         for sc in b.scenarios():
@@ -364,7 +365,7 @@ def _bench(a: argparse.Namespace, rigs: list[str], names: list[str] | None) -> i
     except ConfigError as err:
         print(f"hil: config error: {err}", file=sys.stderr)
         return 2
-    benches = {load_config(r).name: load_config(r).bench for r in rigs}
+    benches = {c.name: c.bench for c in (load_config(r) for r in rigs)}
     t0 = time.perf_counter()
     with Progress("bench", len(jobs)) as prog:
         try:
