@@ -18,6 +18,8 @@ Decisions taken here:
   ``[bench]`` table is a config error (exit 2), not a failure half an hour in.
 * ``DIR`` is the bench's own: a rerun replaces the recordings, PNGs and ``bench.md`` it writes
   there (and nothing else). The recordings stay: each is a ``hil rerun``-able record of its row.
+* JSON has no NaN or infinity: a figure that is not defined (no window) or a settling that never
+  happened is ``null`` in ``--json`` ("-" and "never" in ``bench.md``).
 * A row whose run ended in a fault keeps its figures (up to the fault) and says so: its exit
   status and fault are in the row, and ``bench.md`` marks it.
 * The exit status is 0 when every run ran (whatever its figures), 2 for a config error or a
@@ -284,7 +286,7 @@ def _json_default(v: Any) -> Any:
 
 
 def _clean(v: Any) -> Any:
-    """JSON has no NaN or inf: null for NaN, a large string-free marker would lie, so inf is null too."""
+    """NaN and inf as None (JSON null)."""
     if isinstance(v, float) and not math.isfinite(v):
         return None
     if isinstance(v, dict):
