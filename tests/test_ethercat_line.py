@@ -515,7 +515,7 @@ def test_shm_client_rejects_a_block_of_another_layout() -> None:
     block = SharedMemory(name=name, create=True, size=1024)
     try:
         block.buf[:16] = struct.pack("<4sIII", b"HECW", 1, 1, 1024)  # the one-slave layout of version 1
-        with pytest.raises(ValueError, match="version 1, 1 slave.*expected b'HECW' version 2"):
+        with pytest.raises(ValueError, match="version 1, 1 slave.*expected b'HECW' version 3"):
             ShmWireClient(name)
     finally:
         block.close()

@@ -110,7 +110,7 @@ def test_the_register_write_crosses_the_shared_memory_wire() -> None:
         master.open("shm")
         assert master.config_init() == 1
         master.slaves[0].set_watchdog("processdata", 25.0)
-        assert twin.esc_registers[0x0420] == 250 and twin._watchdog_s == pytest.approx(0.025)
+        assert twin.esc_registers[0x0420] == 250 and twin._esc.watchdog_s == pytest.approx(0.025)
         with pytest.raises(AttributeError):
             master.slaves[0].set_watchdog("sm", 25.0)
         master.close()

@@ -44,6 +44,10 @@ Decisions taken here:
   mapping and before SAFE-OP; a slave that refuses it stops the bring-up (``TransportError``): a
   drive without the rig's watchdog would coast for its own time when the master is gone. None (the
   driver used alone, as in the transport tests) leaves the slave's watchdog as it is.
+* The process image is laid out from the mapping the drive has after the configuration hook, not
+  assumed (issue 21: drives with fixed PDO mappings): ``drivers.ethercat.process_image`` decides
+  when a refused mapping write means a fixed mapping and what the other mapped outputs carry;
+  ``fixed_mapping`` names the sync managers the drive kept as shipped.
 """
 from __future__ import annotations
 
@@ -58,6 +62,7 @@ from drivers.errors import DeviceError, DeviceStateError, DeviceTimeoutError, Dr
 from drivers.ethercat import protocol as ecat
 from drivers.ethercat.axis import BAD_MASK, AxisSample, DriveLimits, sample_problem
 from drivers.ethercat.master import SharedMaster, shared_master
+from drivers.ethercat.process_image import FIXED_MAPPING_ABORTS, sm_mapping_writes
 from drivers.ethercat.slave_access import RECEIVE_TIMEOUT_US, SlaveAccess, parse_url
 
 log = logging.getLogger(__name__)
@@ -130,6 +135,9 @@ class CspAxisDriver(SlaveAccess):
         self._device = device
         self._max_step_m = max_step_m
         self._slave: Any = None
+        self._image = None  # the process image as the drive's mapping lays it out, from bring-up
+        #: the sync managers (0x1C12, 0x1C13) whose mapping the drive kept as it ships (fixed)
+        self.fixed_mapping: set[int] = set()
         line = master if isinstance(master, SharedMaster) else SharedMaster.of(master)
         self._port = line.attach(slave_index, self._configure_slave, device=device)
         self._master = line.master
@@ -206,7 +214,8 @@ class CspAxisDriver(SlaveAccess):
                 silently.
 
         Raises:
-            TransportError: Too few slaves, or the process image is not this rig's.
+            TransportError: Too few slaves, or the drive's PDO mapping lacks an object the driver
+                needs (``drivers.ethercat.process_image``).
             DeviceStateError: A state was refused, or another driver has this slave up;
                 DeviceTimeoutError: not reached in time.
             DriveFaultError: The drive is in FAULT and ``reset_faults`` is False, or it stays in
@@ -231,8 +240,17 @@ class CspAxisDriver(SlaveAccess):
         # with the 0-based index; on a shared line possibly in another driver's bring_up, so the
         # slave is the one given, not adopted (a driver never brought up leaves it alone at disable)
         slave = self._master.slaves[slave_pos]
-        for index, subindex, data in ecat.csp_mapping_writes():
-            self._sdo_write(index, subindex, data, slave)
+        for assign, writes in sm_mapping_writes():  # a fixed mapping refuses the first (process_image)
+            try:
+                slave.sdo_write(*writes[0])
+            except Exception as err:
+                if getattr(err, "abort_code", None) not in FIXED_MAPPING_ABORTS:
+                    raise self._sdo_error("write", writes[0][0], writes[0][1], err) from err
+                self.fixed_mapping.add(assign)
+                continue
+            self.fixed_mapping.discard(assign)
+            for index, subindex, data in writes[1:]:
+                self._sdo_write(index, subindex, data, slave)
         if self._limits is not None:
             for index, subindex, data in self._limits.writes(self._counts_per_m):
                 self._sdo_write(index, subindex, data, slave)
@@ -287,7 +305,7 @@ class CspAxisDriver(SlaveAccess):
         wkc = self._check_frame(self._port.receive(RECEIVE_TIMEOUT_US))
         data = self._slave.input
         try:
-            statusword, counts = ecat.TXPDO_STRUCT.unpack(data)
+            statusword, counts = self._image.unpack(data)
             state = p402.decode_statusword(statusword)
         except (struct.error, ValueError) as err:
             raise ProtocolError(f"inputs {data.hex(' ')}: {err}", device=self._device) from err
@@ -321,7 +339,7 @@ class CspAxisDriver(SlaveAccess):
             )
         counts = round(x * self._counts_per_m)
         try:
-            self._slave.output = ecat.RXPDO_STRUCT.pack(self._run_cw, counts)
+            self._slave.output = self._image.pack(self._run_cw, counts)
         except struct.error:
             raise ValueError(
                 f"{self._device}: position command {x!r} m = {counts} counts: outside the i32 range of 0x607A"
@@ -379,9 +397,9 @@ class CspAxisDriver(SlaveAccess):
 
     def _walk_down(self, wait_cycle: Callable[[], None]) -> None:
         self._port.receive(RECEIVE_TIMEOUT_US)  # the frame in flight, if any
-        if len(self._slave.input) != ecat.TXPDO_SIZE:
-            return  # never mapped (bring_up failed in config_map): no frame ever reached the drive
-        statusword, counts = ecat.TXPDO_STRUCT.unpack(self._slave.input)
+        if self._image is None or len(self._slave.input) != self._image.tx_size:
+            return  # never mapped (bring_up failed before the image was laid out): no frame ever reached the drive
+        statusword, counts = self._image.unpack(self._slave.input)
         target = p402.State.SWITCH_ON_DISABLED
         quick_cycles = CIA402_STEP_TIMEOUT_CYCLES // 2
         for _ in range(CIA402_STEP_TIMEOUT_CYCLES):

@@ -127,6 +127,7 @@ def al_status_text(code: int) -> str:
 SDO_ABORT_TOGGLE: Final = 0x05030000
 SDO_ABORT_TIMEOUT: Final = 0x05040000
 SDO_ABORT_UNKNOWN_COMMAND: Final = 0x05040001
+SDO_ABORT_UNSUPPORTED_ACCESS: Final = 0x06010000
 SDO_ABORT_WRITE_ONLY: Final = 0x06010001
 SDO_ABORT_READ_ONLY: Final = 0x06010002
 SDO_ABORT_NO_OBJECT: Final = 0x06020000
@@ -140,6 +141,7 @@ SDO_ABORT_TEXTS: Final[dict[int, str]] = {
     SDO_ABORT_TOGGLE: "toggle bit not alternated",
     SDO_ABORT_TIMEOUT: "SDO protocol timed out",
     SDO_ABORT_UNKNOWN_COMMAND: "client/server command specifier not valid or unknown",
+    SDO_ABORT_UNSUPPORTED_ACCESS: "unsupported access to an object",
     SDO_ABORT_WRITE_ONLY: "attempt to read a write only object",
     SDO_ABORT_READ_ONLY: "attempt to write a read only object",
     SDO_ABORT_NO_OBJECT: "object does not exist in the object dictionary",
@@ -332,6 +334,33 @@ def decode_pdo_entry(entry: int) -> tuple[int, int, int]:
 
 RXPDO_ENTRIES: Final = (pdo_entry(0x6040, 0, 16), pdo_entry(0x607A, 0, 32))
 TXPDO_ENTRIES: Final = (pdo_entry(0x6041, 0, 16), pdo_entry(0x6064, 0, 32))
+
+PDO_PADDING_INDEX: Final = 0x0000  # a mapping entry of index 0 is padding (its bit length only), as ESI files map it
+
+
+def pdo_layout(entries: tuple[int, ...]) -> tuple[tuple[int, int, int, int], ...]:
+    """Where each entry of a PDO mapping sits in the packed process image.
+
+    Args:
+        entries: The mapping entries in order (``pdo_entry`` values), of every PDO an SM assigns.
+
+    Returns:
+        (index, subindex, byte offset, byte size) per entry; padding has index ``PDO_PADDING_INDEX``.
+
+    Raises:
+        ValueError: An entry that is not a whole number of bytes (bit-packed entries are not served
+            here), naming it.
+    """
+    out, offset = [], 0
+    for entry in entries:
+        index, subindex, bits = decode_pdo_entry(entry)
+        if bits % 8:
+            raise ValueError(f"PDO entry 0x{entry:08X} (0x{index:04X}:{subindex:02X}) of {bits} bits: expected a "
+                             f"whole number of bytes")
+        out.append((index, subindex, offset, bits // 8))
+        offset += bits // 8
+    return tuple(out)
+
 
 U8: Final = struct.Struct("<B")
 U16: Final = struct.Struct("<H")

@@ -29,6 +29,7 @@ import drivers.profiles.cia402 as p402
 from drivers.errors import DeviceError, DeviceStateError, DeviceTimeoutError, ProtocolError, TransportError
 from drivers.ethercat import protocol as ecat
 from drivers.ethercat.master import Frame, LinePort
+from drivers.ethercat.process_image import MappedImage, MappingError, read_assignment
 
 RECEIVE_TIMEOUT_US = 2000  # pysoem's default for receive_processdata
 AL_STATE_TIMEOUT_S = 1.0  # state_check for SAFE-OP / INIT
@@ -74,12 +75,13 @@ class SlaveAccess:
     _watchdog_s: float | None  # the SM watchdog to write at bring-up, s (None: the slave's own)
     _sync0_cycle_s: float  # the SYNC0 period written with dc_sync at bring-up, s
     identity: dict[str, str]  # read at bring-up (module docstring); {} before
+    _image: MappedImage | None  # the drive's process image (``_read_image``), None before
 
     def _to_safe_op(self) -> None:
         """Claim the slave, map the line (or reconfigure this slave alone) and request SAFE-OP.
 
         Raises:
-            TransportError: Too few slaves, or the process image is not this rig's.
+            TransportError: Too few slaves, or a PDO mapping without what the driver needs.
             DeviceStateError: SAFE-OP was refused, or another driver has this slave up;
                 DeviceTimeoutError: not reached in time.
         """
@@ -103,17 +105,29 @@ class SlaveAccess:
             raise
         except Exception as err:
             raise TransportError(f"{what} failed: {type(err).__name__}: {err}", device=self._device) from err
-        sizes = (len(self._slave.output), len(self._slave.input))
-        if sizes != (ecat.RXPDO_SIZE, ecat.TXPDO_SIZE):
-            raise TransportError(
-                f"process image outputs/inputs {sizes[0]}/{sizes[1]} bytes, expected "
-                f"{ecat.RXPDO_SIZE}/{ecat.TXPDO_SIZE} (controlword+target / statusword+position)",
-                device=self._device,
-            )
+        self._read_image()
         self._set_sm_watchdog()
         self._read_identity()
         self._sync_dc()
         self._request_al(ecat.SAFEOP_STATE)
+
+    def _read_image(self) -> None:
+        """Lay the process image out from the mapping the drive has (``drivers.ethercat.process_image``).
+
+        Raises:
+            TransportError: A mapping without what the driver needs, or an IO map of other sizes.
+        """
+        try:
+            image = MappedImage(read_assignment(self._sdo_read, ecat.SM2_PDO_ASSIGN),
+                                read_assignment(self._sdo_read, ecat.SM3_PDO_ASSIGN), self._sdo_read)
+        except MappingError as err:
+            raise TransportError(str(err), device=self._device) from None
+        sizes = (len(self._slave.output), len(self._slave.input))
+        if sizes != (image.rx_size, image.tx_size):
+            raise TransportError(f"process image outputs/inputs {sizes[0]}/{sizes[1]} bytes in the IO map, expected "
+                                 f"{image.rx_size}/{image.tx_size} as the drive's mapping lays it out: {image.describe()}",
+                                 device=self._device)
+        self._image = image
 
     def _read_identity(self) -> None:
         """The drive's vendor id, product code and revision (module docstring)."""
@@ -205,7 +219,12 @@ class SlaveAccess:
     # ----- process data -----
 
     def _put(self, controlword: int, counts: int) -> None:
-        self._slave.output = ecat.pack_outputs(controlword, counts)
+        if self._image is None:  # laid out in _to_safe_op, before any frame
+            raise DeviceStateError("process data before the process image was laid out", device=self._device)
+        try:
+            self._slave.output = self._image.pack(controlword, counts)
+        except struct.error as err:
+            raise ValueError(f"outputs controlword={controlword!r}, target={counts!r} counts: {err}") from None
         self._port.send()
         self._last_cw = controlword
 
@@ -214,9 +233,9 @@ class SlaveAccess:
         wait_cycle()
         frame = self._port.receive(RECEIVE_TIMEOUT_US)
         try:
-            statusword, position = ecat.unpack_inputs(self._slave.input)
-        except ValueError as err:
-            raise ProtocolError(str(err), device=self._device) from err
+            statusword, position = self._image.unpack(self._slave.input)  # type: ignore[union-attr]
+        except (struct.error, ValueError) as err:
+            raise ProtocolError(f"inputs {self._slave.input.hex(' ')}: {err}", device=self._device) from err
         return frame, statusword, position
 
     def _check_frame(self, frame: Frame | None) -> int:

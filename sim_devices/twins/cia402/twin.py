@@ -42,8 +42,8 @@ Decisions taken here (the twin's, not the standard's):
   ms; 0: at once).
 * PDOs only in OPERATIONAL; SDO in PRE-OPERATIONAL and OPERATIONAL; PDO communication and mapping
   parameters writable only in PRE-OPERATIONAL (0x08000022 otherwise). Leaving OPERATIONAL while the
-  power stage is on faults the drive with 0x8130. No SYNC for ``sync_timeout_s`` (with 0x1006 set) or
-  no master heartbeat for the consumer time of 0x1016 acts as 0x6007 says (``watchdogs``).
+  power stage is on faults the drive with 0x8130. No SYNC for the window (with 0x1006 set: the longer of
+  ``sync_timeout_s`` and 1.5 x 0x1006) or no master heartbeat for the consumer time of 0x1016 acts as 0x6007 says (``watchdogs``).
 * An RPDO shorter than its mapping is ignored with EMCY 0x8210.
 * Faults: EMCY with the code and error register (bit 0 generic, plus current 0x2xxx, voltage
   0x3xxx, temperature 0x4xxx, communication 0x81xx, profile 0x86xx); the fault reset sends the
@@ -123,7 +123,8 @@ class Cia402CanTwin(SimControls, PdoExchange):
             position_loop_hz: Bandwidth of the drive's CSP position loop, Hz.
             quick_stop_option: 0x605A at power-up (0-8).
             quick_stop_s: QUICK STOP ACTIVE duration with option codes 1-4, s.
-            sync_timeout_s: No SYNC for this long with the power stage on faults with 0x8130, s.
+            sync_timeout_s: The SYNC window's floor, s: no SYNC for this long, or for 1.5 x 0x1006 when
+                longer, is a lost master (``watchdogs``).
             start_position_m: Axis position at power-up, m.
             substep_s: Integration step, s.
             supported_modes: Modes in 0x6502 (``"csp"``, ``"cst"``).

@@ -3,8 +3,8 @@
 What the master writes at bring-up is what the twin does (issue 17, item 13):
 
 * 0x1006 communication cycle period (µs): SYNC monitoring is on while it is non-zero; no SYNC for
-  the twin's ``sync_timeout_s`` (the drive's own rule: CiA 301 has no SYNC-timeout object) is a
-  lost master. 0 (the power-up value) means the drive does not use SYNC and does not monitor it.
+  the window (below) is a lost master. 0 (the power-up value) means the drive does not use SYNC and
+  does not monitor it.
 * 0x1016:01 heartbeat consumer: (producer node id << 16) | time in ms. Monitoring starts with the
   first heartbeat received from that node after the write (CiA 301 7.2.8.3.2.2); none for the
   consumer time after the last one is a lost master. 0 in either field switches it off.
@@ -13,6 +13,12 @@ What the master writes at bring-up is what the twin does (issue 17, item 13):
 
 Decisions taken here (the twin's, not the standard's):
 
+* The SYNC window is the longer of the twin's ``sync_timeout_s`` and ``SYNC_LOSS_PERIODS`` (1.5)
+  times 0x1006, so it follows what the master writes (issue 21): CiA 301 defines no SYNC-timeout
+  object a master could write, and 1.5 communication cycle periods is the rule of CANopenNode, the
+  open CANopen stack many drives' firmware is built on. The floor (0.1 s by default) is the twin's
+  tolerance of a loaded host; without the factor, a rig cycling slower than the floor (0x1006 up
+  to 1 s is a valid ``sync_period_s``) had its drive stopped between two SYNCs every cycle.
 * One loss is reacted to once: the watchdog latches until a SYNC or a heartbeat arrives again.
 * With options 2 and 3 the twin sends EMCY 0x8130 (the drive tells why it stopped, the error
   register's communication bit set) without entering FAULT; with 1 the fault sends it.
@@ -24,6 +30,7 @@ from __future__ import annotations
 import drivers.cia402.protocol as cop
 
 ABORT_RANGE = 0x06090030
+SYNC_LOSS_PERIODS = 1.5  # the window in communication cycle periods, when longer than the floor (module docstring)
 
 
 class MasterWatchdog:
@@ -33,7 +40,8 @@ class MasterWatchdog:
         """Power-up: nothing monitored until the master writes 0x1006 / 0x1016.
 
         Args:
-            sync_timeout_s: No SYNC for this long (with 0x1006 set) is a lost master, s.
+            sync_timeout_s: The SYNC window's floor: no SYNC for this long, or for ``SYNC_LOSS_PERIODS``
+                x 0x1006 when that is longer, is a lost master, s.
         """
         self.sync_timeout_s = float(sync_timeout_s)
         self.trips: list[str] = []  #: losses reacted to (for tests)
@@ -77,13 +85,18 @@ class MasterWatchdog:
         self._last_sync_s = t_s
         self.lost = None
 
+    @property
+    def sync_window_s(self) -> float:
+        """No SYNC for this long, with 0x1006 set, is a lost master, s (module docstring)."""
+        return max(self.sync_timeout_s, SYNC_LOSS_PERIODS * self.cycle_us * 1e-6)
+
     def check(self, t_s: float) -> str | None:
         """A new loss at ``t_s`` (its reason, once), or None."""
         if self.lost is not None:
             return None
         why = None
-        if self.cycle_us and self._last_sync_s is not None and t_s - self._last_sync_s > self.sync_timeout_s:
-            why = f"no SYNC for {t_s - self._last_sync_s:.3f} s (> {self.sync_timeout_s:g} s, 0x1006 = {self.cycle_us} µs)"
+        if self.cycle_us and self._last_sync_s is not None and t_s - self._last_sync_s > self.sync_window_s:
+            why = f"no SYNC for {t_s - self._last_sync_s:.3f} s (> {self.sync_window_s:g} s, 0x1006 = {self.cycle_us} µs)"
         elif self.consumer_s and self._last_hb_s is not None and t_s - self._last_hb_s > self.consumer_s:
             why = (f"no heartbeat of node {self.producer} for {t_s - self._last_hb_s:.3f} s "
                    f"(> the consumer time {self.consumer_s * 1000:.0f} ms of 0x1016)")

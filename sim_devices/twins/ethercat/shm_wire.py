@@ -50,8 +50,10 @@ Decisions taken here:
   the master numbered at ``config_init`` (``slave_count``), so a slave missing then and back later
   is not counted, as an unmapped slave adds nothing to a real frame.
 * ``slave_count`` numbers the slaves that are connected in line order (as ``LocalWire`` does).
-* ``send`` refuses outputs other than 0 or ``RXPDO_SIZE`` bytes per slave: the block has room for
-  the twin's image only, and a wrong size must fail in the control process, not in the host.
+* ``send`` refuses outputs other than 0 or the twin's own outputs size per slave (6 bytes with this
+  rig's mapping, more with a fixed one: the host writes each twin's sizes into its slot), so a wrong
+  size fails in the control process, not in the host; each image travels with its length (at most
+  ``IMAGE_MAX`` bytes), as the host's inputs do.
 * The host ignores AL requests in a service whose outputs it found torn: a request may follow
   those outputs (the master sends valid outputs before it requests OP).
 """
@@ -73,7 +75,8 @@ from sim_devices.twins.ethercat.local_wire import as_line
 from sim_devices.twins.ethercat.slave import CspSlaveTwin
 
 MAGIC = b"HECW"
-LAYOUT_VERSION = 2
+LAYOUT_VERSION = 3  # 3: images of up to IMAGE_MAX bytes with their lengths (fixed PDO mappings)
+IMAGE_MAX = 64  # bytes of outputs or inputs per slave the block carries
 MAX_SLAVES = 64  # a bound on the block's size; far more than a rig's line
 MAILBOX_DATA_MAX = 256
 #: the writer's critical section is a few hundred ns, but the writer can be preempted inside it
@@ -88,8 +91,8 @@ OP_REGISTER_WRITE = 3  # an ESC register write (index = address): FPWR on a real
 
 _HEADER = struct.Struct("<4sIII")
 _OUT = 64
-_OUT_SLOT = struct.Struct(f"<B{ecat.RXPDO_SIZE}s")
-_IN_SLOT = struct.Struct(f"<HHIBB{ecat.TXPDO_SIZE}s")
+_OUT_SLOT = struct.Struct(f"<B{IMAGE_MAX}s")
+_IN_SLOT = struct.Struct(f"<HHIBBB{IMAGE_MAX}s")  # ..., wkc, inputs length, inputs
 _SLOT_SIZE = 640
 _ID = struct.Struct("<II32s")
 _AL_REQ = 40
@@ -101,6 +104,8 @@ _MBX_RESP_SEQ = 320
 _MBX_RESP = struct.Struct("<II")
 _MBX_RESP_OFF = 324
 _MBX_DATA_RESP = 332
+_SIZES = struct.Struct("<HH")  # the twin's outputs and inputs sizes, bytes
+_SIZES_OFF = 592
 _U32 = struct.Struct("<I")
 _U32_MASK = 0xFFFFFFFF
 _REGISTER_LOCK = threading.Lock()
@@ -153,6 +158,10 @@ class ShmWireHost:
         self._twins = as_line(twins)
         if len(self._twins) > MAX_SLAVES:
             raise ValueError(f"a line of {len(self._twins)} slaves: expected at most {MAX_SLAVES}")
+        for k, twin in enumerate(self._twins):
+            if max(twin.rx_size, twin.tx_size) > IMAGE_MAX:
+                raise ValueError(f"slave {k + 1}: a process image of {twin.rx_size}/{twin.tx_size} bytes: expected at most "
+                                 f"{IMAGE_MAX} each way (the block's room per slave)")
         self._layout = layout = _Layout(len(self._twins))
         if name is None:
             # named like the runtime's rings (HIL_SHM_PREFIX, default "hil"): whose block it is shows
@@ -165,6 +174,7 @@ class ShmWireHost:
         for k, twin in enumerate(self._twins):
             twin_name, vendor, product = twin.identity
             _ID.pack_into(buf, layout.slot(k), vendor, product, twin_name.encode("ascii"))
+            _SIZES.pack_into(buf, layout.slot(k) + _SIZES_OFF, twin.rx_size, twin.tx_size)
         self._cycle = 0
         self._in_seq = 0
         self._out_seq_seen = 0
@@ -195,8 +205,8 @@ class ShmWireHost:
             if not torn:
                 for k, twin in enumerate(self._twins):
                     length, image = body[2 * k], body[2 * k + 1]
-                    if length == ecat.RXPDO_SIZE:
-                        twin.pd_write(image)
+                    if length == twin.rx_size:
+                        twin.pd_write(image[:length])
                 self._out_seq_seen = seq
         for k, twin in enumerate(self._twins):
             slot = layout.slot(k)
@@ -240,7 +250,7 @@ class ShmWireHost:
         for k, twin in enumerate(self._twins):
             wkc, inputs = twin.pd_read()
             al_state, al_status = twin.al_status
-            values += (al_state, al_status, self._al_seq_seen[k], twin.connected, wkc, inputs)
+            values += (al_state, al_status, self._al_seq_seen[k], twin.connected, wkc, len(inputs), inputs)
         self._in_seq = (self._in_seq + 1) & _U32_MASK
         _store_u32(buf, layout.inp, self._in_seq)  # odd: writing
         layout.in_body.pack_into(buf, layout.inp + 4, *values)
@@ -306,6 +316,7 @@ class ShmWireClient:
         for k in range(n):
             vendor, product, raw_name = _ID.unpack_from(self._buf, layout.slot(k))
             self._identities.append((raw_name.rstrip(b"\0").decode("ascii"), vendor, product))
+        self._rx_sizes = [_SIZES.unpack_from(self._buf, layout.slot(k) + _SIZES_OFF)[0] for k in range(n)]
         self._stale_timeout_s = stale_timeout_s
         self._out_seq = _U32.unpack_from(self._buf, _OUT)[0] & ~1
         self._al_seq = [_U32.unpack_from(self._buf, layout.slot(k) + _AL_REQ)[0] for k in range(n)]
@@ -313,10 +324,10 @@ class ShmWireClient:
         self._found = tuple(range(n))  # position -> slot, set by slave_count
         self._last_cycle = -1
         self._last_progress_s = time.perf_counter()
-        self._inputs: tuple[bytes, ...] = (bytes(ecat.TXPDO_SIZE),) * n
+        self._inputs: tuple[bytes, ...] = (b"",) * n
         #: reads that found the host mid-write SEQLOCK_RETRIES times and kept the last inputs
         self.torn_reads = 0
-        self._last_body: tuple[Any, ...] = (0,) + (0, 0, 0, 0, 0, bytes(ecat.TXPDO_SIZE)) * n
+        self._last_body: tuple[Any, ...] = (0,) + (0, 0, 0, 0, 0, 0, b"") * n
 
     @property
     def slaves(self) -> int:
@@ -339,7 +350,8 @@ class ShmWireClient:
     @staticmethod
     def _slot_status(status: tuple[Any, ...], slot: int) -> tuple[Any, ...]:
         """(AL status, code, ack seq, connected, wkc, inputs) of one slot."""
-        return status[1 + 6 * slot : 7 + 6 * slot]
+        *head, length, image = status[1 + 7 * slot : 8 + 7 * slot]
+        return (*head, image[:length])
 
     @property
     def name(self) -> str:
@@ -350,13 +362,13 @@ class ShmWireClient:
         """Publish one frame's outputs, one image per position (b"" = none mapped).
 
         Raises:
-            ValueError: An image that is neither empty nor ``RXPDO_SIZE`` bytes.
+            ValueError: An image that is neither empty nor its twin's outputs size.
         """
         values: list[Any] = [0, b""] * self._layout.n
         for pos, image in enumerate(outputs):
-            if len(image) not in (0, ecat.RXPDO_SIZE):
-                raise ValueError(f"outputs of slave {pos + 1}: {len(image)} bytes, expected 0 or {ecat.RXPDO_SIZE}")
             slot = self._found[pos]
+            if len(image) not in (0, self._rx_sizes[slot]):
+                raise ValueError(f"outputs of slave {pos + 1}: {len(image)} bytes, expected 0 or {self._rx_sizes[slot]}")
             values[2 * slot], values[2 * slot + 1] = len(image), image
         buf = self._buf
         seq = self._out_seq
@@ -389,7 +401,7 @@ class ShmWireClient:
             status = self._status()
             if status[0] != first:
                 self._found = tuple(k for k in range(self._layout.n) if self._slot_status(status, k)[3])
-                self._inputs = (bytes(ecat.TXPDO_SIZE),) * len(self._found)
+                self._inputs = (b"",) * len(self._found)
                 return len(self._found)
             time.sleep(POLL_INTERVAL_S)
         return ecat.NO_FRAME

@@ -19,16 +19,17 @@ Decisions taken here (they are the twin's, not the standard's):
 * SAFE-OP -> OP is refused with 0x0019 (no valid outputs) unless process data was received in
   SAFE-OP: the master must cycle process data before requesting OP, as pysoem's example says.
 * PRE-OP -> SAFE-OP is refused with 0x001D / 0x001E unless 0x1C12/0x1C13 assign exactly this
-  rig's CSP mapping (controlword + target position / statusword + position actual).
+  rig's CSP mapping (controlword + target position / statusword + position actual); a drive with
+  a fixed mapping has only its own, and goes to SAFE-OP with it.
 * Outside OP the drive receives no controlword: ``Cia402Device.step(None, t)`` runs its automatic
   transitions and pending ``sim_`` events only. A cycle outside OP in which the drive took no such
   transition is the master gone (leaving OP, or a sync manager watchdog):
   ``Cia402Device.communication_lost(0x8130)`` faults a drive whose power stage is on (OPERATION
   ENABLED or QUICK STOP ACTIVE) and takes READY TO SWITCH ON or SWITCHED ON back to SWITCH ON
   DISABLED. A quick stop whose ramp ends in the same cycle ends in SWITCH ON DISABLED, no fault.
-* The SM watchdog is ESC register 0x0420 in units of 0x0400's divider (``register_write``, what
-  pysoem's ``set_watchdog`` writes): the constructor's ``watchdog_s`` is only its power-up value,
-  and 0 switches it off. 0x0410 (PDI watchdog) is stored and has no effect here.
+* The ESC's registers (SM watchdog 0x0420, the DC registers and the OP refusals they decide) are
+  ``sim_devices.twins.ethercat.esc_registers``'s; the process image of a fixed PDO mapping
+  (``pdo_mapping``) is ``sim_devices.twins.ethercat.process_image``'s.
 * The quick stop option code 0x605A lives in the device (``Cia402Device.quick_stop_option``):
   SDO reads and writes of 0x605A reach it; the twin's default is 2 (quick-stop ramp, then SWITCH
   ON DISABLED) and ``quick_stop_ramp_s`` is how long the ramp lasts. The device's rules apply to
@@ -42,13 +43,8 @@ Decisions taken here (they are the twin's, not the standard's):
 * A fault while the drive is already in FAULT REACTION ACTIVE or FAULT keeps the first error code
   (the device's rule; the twin's own copy of the machine used to overwrite it).
 * The PDO-mapped objects 0x6040 and 0x607A refuse SDO writes (0x08000022).
-* Distributed clocks (issue 21): SAFE-OP -> OP in CSP (0x6060 = 8) is refused with 0x0030
-  (invalid DC SYNC configuration, SOEM's ``ec_ALstatuscodelist``; Beckhoff's SSC returns it when
-  the sync unit is not set up as the drive needs) unless ESC register 0x0981 has the cyclic unit
-  and SYNC0 active (0x03, what SOEM's ``ecx_dcsync0(act=TRUE)`` writes), and with 0x0036 when
-  SYNC0 is active with a cycle time (0x09A0) of 0. The twin is still stepped by the simulation,
-  not by SYNC0 edges: the cycle time is checked, not used. The DC registers keep their values
-  across AL states, as an ESC's do (SOEM's config_init clears 0x0981 itself).
+* Distributed clocks (issue 21) are checked only in CSP (0x6060 = 8): a drive in another mode
+  needs no SYNC0 here.
 * The working counter is 3 in OP, 1 in SAFE-OP (inputs only), 0 otherwise or when disconnected.
 * ``cycle()`` latches the inputs from ``position_actual_m`` as the simulation set it before the
   call, so position actual lags the command by one period (more with the tick order read ->
@@ -61,13 +57,13 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass
 from typing import Callable
 
 import drivers.profiles.cia402 as p402
 from drivers.ethercat import protocol as ecat
 from sim_devices.twins.cia402_machine import FOLLOWING_ERROR_CODE, Cia402Device
 from sim_devices.twins.ethercat.csp_motion import CspLimits
+from sim_devices.twins.ethercat.esc_registers import EscRegisters
 from sim_devices.twins.ethercat.object_dictionary import (
     DEFAULT_QUICK_STOP_OPTION,
     SIM_PRODUCT_CODE,
@@ -77,27 +73,13 @@ from sim_devices.twins.ethercat.object_dictionary import (
     missing_abort,
     value_ok,
 )
+from sim_devices.twins.ethercat.sim_controls import CspSimControls, TwinState  # noqa: F401 - TwinState re-exported
+from sim_devices.twins.ethercat.process_image import PDO_MAPPINGS, FixedImage, install_fixed
 
 _FAULT_COMMUNICATION_LOST = 0x8130
-_DC_REGISTERS = {ecat.ESC_REG_DC_ACTIVATION: 1, ecat.ESC_REG_DC_START0: 8, ecat.ESC_REG_DC_SYNC0_CYCLE: 4,
-                 ecat.ESC_REG_DC_SYNC1_CYCLE: 4}  # address -> width, bytes
 
 
-@dataclass(frozen=True, slots=True)
-class TwinState:
-    """A snapshot of the twin for tests (``CspSlaveTwin.sim_state``)."""
-
-    al_state: int  # with the error flag 0x10
-    al_status: int
-    cia402_state: p402.State
-    error_code: int
-    controlword: int
-    target_counts: int
-    mode_of_operation: int
-    connected: bool
-
-
-class CspSlaveTwin:
+class CspSlaveTwin(CspSimControls):
     """The device side: ESM, CoE object dictionary, CiA 402 state machine and CSP following.
 
     The simulation sets ``position_actual_m`` and then calls ``cycle(t_s)`` once per SYNC0
@@ -113,6 +95,7 @@ class CspSlaveTwin:
         watchdog_s: float = 0.1,
         name: str = "SIM-CSP",
         quick_stop_ramp_s: float = 0.02,
+        pdo_mapping: str = "writable",
     ) -> None:
         """Create a powered-up slave in INIT and NOT READY TO SWITCH ON.
 
@@ -123,6 +106,8 @@ class CspSlaveTwin:
             quick_stop_ramp_s: How long QUICK STOP ACTIVE lasts before the automatic transition 12 to
                 SWITCH ON DISABLED (option codes 1-4: the quick-stop deceleration), s (>= 0).
             name: Slave name as pysoem reports it (at most 31 ASCII characters).
+            pdo_mapping: ``"writable"`` (the master writes this rig's mapping), or a fixed mapping the
+                drive ships with (``process_image.FIXED_MAPPINGS``: read-only mapping objects).
 
         Raises:
             ValueError: If a parameter is out of range.
@@ -138,15 +123,15 @@ class CspSlaveTwin:
             raise ValueError(f"quick_stop_ramp_s = {quick_stop_ramp_s!r}: expected a finite number >= 0 s")
         if not (name.isascii() and 0 < len(name) < 32):
             raise ValueError(f"name = {name!r}: expected 1..31 ASCII characters")
+        if pdo_mapping not in PDO_MAPPINGS:
+            raise ValueError(f"pdo_mapping = {pdo_mapping!r}: expected one of {', '.join(PDO_MAPPINGS)}")
         self.name = name
         self.position_actual_m = 0.0
         self.position_demand_m = 0.0
         self._counts_per_m = float(counts_per_m)
-        self._watchdog_s = float(watchdog_s)
-        #: ESC watchdog and DC registers as last written (divider 2498: 100 µs units; 0x0420 as the
-        #: constructor's time; 0x0981 DC activation, 0x0990 SYNC0 start, 0x09A0/0x09A4 cycle times, ns)
-        self.esc_registers = {0x0400: 2498, 0x0410: 1000, 0x0420: round(self._watchdog_s / 100e-6),
-                              **{reg: 0 for reg in _DC_REGISTERS}}
+        self._esc = EscRegisters(watchdog_s)
+        #: ESC watchdog and DC registers as last written (``esc_registers.EscRegisters.values``)
+        self.esc_registers = self._esc.values
         self._al_state = ecat.INIT_STATE
         self._al_error = False
         self._al_status = ecat.AL_STATUS_OK
@@ -156,13 +141,14 @@ class CspSlaveTwin:
         self.device = Cia402Device(quick_stop_option=DEFAULT_QUICK_STOP_OPTION, quick_stop_s=quick_stop_ramp_s)
         self._sim_following_error = False  # statusword bit 13 held by sim_following_error
         self._sim_internal_limit = False  # statusword bit 11 held by sim_internal_limit
-        self._rx_buffer = ecat.pack_outputs(0, 0)
+        self.pdo_mapping = pdo_mapping
         self._new_outputs = False
         self._outputs_valid = False
         self._target_counts = 0
         self._last_output_t_s: float | None = None
-        self._inputs = ecat.pack_inputs(0, 0)
         self._od = build_od(self.name, round(following_error_window_m * counts_per_m))
+        if pdo_mapping != "writable":
+            install_fixed(self._od, pdo_mapping)
         # the entries cycle() reads 1000 times a second, held directly (sdo_write changes an
         # entry's value in place, never the entry)
         self._mode_entry = self._od[(p402.OBJ_MODES_OF_OPERATION, 0)]
@@ -179,7 +165,16 @@ class CspSlaveTwin:
             (p402.OBJ_FOLLOWING_ERROR_ACTUAL, 0): lambda: round(
                 (self.position_demand_m - self.position_actual_m) * self._counts_per_m
             ),
+            (0x6062, 0): lambda: max(ecat.I32_MIN, min(ecat.I32_MAX, round(self.position_demand_m * self._counts_per_m))),
         }
+        # the writable mapping keeps the one-call structs (process_image's decisions)
+        self._rx_unpack, self._tx_pack = ecat.RXPDO_STRUCT.unpack, ecat.TXPDO_STRUCT.pack
+        self.rx_size, self.tx_size = ecat.RXPDO_SIZE, ecat.TXPDO_SIZE
+        if pdo_mapping != "writable":
+            image = FixedImage(self._od, pdo_mapping, self._value_of)
+            self._rx_unpack, self._tx_pack, self.rx_size, self.tx_size = image.outputs, image.inputs, image.rx_size, image.tx_size
+        self._rx_buffer = bytes(self.rx_size)
+        self._inputs = bytes(self.tx_size)
 
     # ----- slave interface used by the wires (the ESC and its mailbox) -----
 
@@ -223,8 +218,8 @@ class CspSlaveTwin:
             pass  # _mapping_ok refused with the configuration code
         elif (current, target) == (ecat.SAFEOP_STATE, ecat.OP_STATE) and not self._outputs_valid:
             self._refuse(ecat.AL_STATUS_NO_VALID_OUTPUTS)
-        elif (current, target) == (ecat.SAFEOP_STATE, ecat.OP_STATE) and self._dc_refusal():
-            self._refuse(self._dc_refusal())
+        elif (current, target) == (ecat.SAFEOP_STATE, ecat.OP_STATE) and self._mode() == p402.CSP and self._esc.dc_refusal():
+            self._refuse(self._esc.dc_refusal())
         else:
             self._enter(target)
 
@@ -241,8 +236,7 @@ class CspSlaveTwin:
         entry = self._od.get((index, subindex))
         if entry is None:
             return missing_abort(self._od, index), b""
-        getter = self._dynamic.get((index, subindex))
-        value = getter() if getter is not None else entry.value
+        value = self._value_of(index, subindex)()
         if entry.fmt == "s":
             return 0, str(value).encode("ascii")
         return 0, struct.pack("<" + entry.fmt, value)
@@ -278,20 +272,11 @@ class CspSlaveTwin:
         return 0
 
     def register_write(self, address: int, data: bytes) -> int:
-        """An ESC register write: 0x0400 the watchdog divider, 0x0410 PDI and 0x0420 process-data (SM) watchdog,
-        and the DC registers 0x0981 (1 byte), 0x0990 (8), 0x09A0 and 0x09A4 (4) that ``dc_sync`` writes.
+        """An ESC register write (FPWR): the watchdogs and the DC registers ``dc_sync`` writes.
 
-        The SM watchdog time becomes 0x0420 x the divider's unit (40 ns x (0x0400 + 2)); 0 switches it
-        off, as on an ESC. Returns 0, or 1 for a register this twin does not serve (nothing written).
+        Returns 0, or 1 for a register this twin does not serve (``EscRegisters.write``).
         """
-        if len(data) != _DC_REGISTERS.get(address, 2 if address in (0x0400, 0x0410, 0x0420) else -1):
-            return 1
-        value = int.from_bytes(data, "little")
-        self.esc_registers[address] = value
-        if address in _DC_REGISTERS:
-            return 0
-        self._watchdog_s = self.esc_registers[0x0420] * 40e-9 * (self.esc_registers[0x0400] + 2)
-        return 0
+        return self._esc.write(address, data)
 
     def pd_write(self, outputs: bytes) -> None:
         """A frame delivers the outputs (RxPDO image) into the slave's sync manager.
@@ -302,8 +287,8 @@ class CspSlaveTwin:
         Raises:
             ValueError: If the image has the wrong size.
         """
-        if len(outputs) != ecat.RXPDO_SIZE:
-            raise ValueError(f"outputs image of {len(outputs)} bytes, expected {ecat.RXPDO_SIZE}")
+        if len(outputs) != self.rx_size:
+            raise ValueError(f"outputs image of {len(outputs)} bytes, expected {self.rx_size}")
         if self._connected and self._al_state in (ecat.SAFEOP_STATE, ecat.OP_STATE):
             self._rx_buffer = bytes(outputs)
             self._new_outputs = True
@@ -334,12 +319,12 @@ class CspSlaveTwin:
         if self._al_state == ecat.OP_STATE:
             if self._new_outputs or self._last_output_t_s is None:
                 self._last_output_t_s = t_s
-            elif self._watchdog_s > 0 and t_s - self._last_output_t_s > self._watchdog_s:  # 0x0420 = 0: off
+            elif self._esc.watchdog_s > 0 and t_s - self._last_output_t_s > self._esc.watchdog_s:  # 0x0420 = 0: off
                 self._al_state, self._al_error, self._al_status = ecat.SAFEOP_STATE, True, ecat.AL_STATUS_SM_WATCHDOG
         applied = self._al_state == ecat.OP_STATE
         controlword: int | None = None
-        if applied:  # the buffer always holds RXPDO_SIZE bytes (pd_write checks them)
-            controlword, self._target_counts = ecat.RXPDO_STRUCT.unpack(self._rx_buffer)
+        if applied:  # the buffer always holds rx_size bytes (pd_write checks them)
+            controlword, self._target_counts = self._rx_unpack(self._rx_buffer)
         self._new_outputs = False
         device = self.device
         before = device.state
@@ -369,78 +354,12 @@ class CspSlaveTwin:
                 word = device.statusword
             if mode != p402.CSP:
                 word &= ~p402.SW_DRIVE_FOLLOWS_COMMAND  # as _statusword(): bit 12 in CSx only
-            self._inputs = ecat.TXPDO_STRUCT.pack(word, self._actual_counts())  # both in range by construction
-
-    # ----- test controls -----
-
-    def sim_inject_fault(self, code: int) -> None:
-        """Make the drive fault on its next cycle with ``code`` in 0x603F.
-
-        Args:
-            code: A non-zero u16 CiA 402 error code.
-
-        Raises:
-            ValueError: If the code is not a non-zero u16.
-        """
-        self.device.sim_inject_fault(code)
-
-    def sim_quick_stop(self) -> None:
-        """The drive's quick-stop input trips: OPERATION ENABLED -> QUICK STOP ACTIVE on the next
-        cycle (transition 11), then on to SWITCH ON DISABLED as option code 0x605A says. No fault."""
-        self.device.sim_quick_stop()
-
-    def sim_drop_enable(self) -> None:
-        """The enable (or STO) input drops: the power stage goes off and the drive falls to SWITCH ON
-        DISABLED on the next cycle without a fault, as a drive does when its enable is removed."""
-        self.device.sim_drop_enable()
-
-    def sim_following_error(self, on: bool = True) -> None:
-        """Set (or clear) statusword bit 13, following error, without faulting: a drive whose
-        following-error reaction is configured as a warning.
-
-        Raises:
-            ValueError: If ``on`` is not a bool.
-        """
-        self._sim_following_error = _flag(on)
-        self._update_flags()
-
-    def sim_internal_limit(self, on: bool = True) -> None:
-        """Set (or clear) statusword bit 11, internal limit active: a limit inside the drive clamps
-        the command.
-
-        Raises:
-            ValueError: If ``on`` is not a bool.
-        """
-        self._sim_internal_limit = _flag(on)
-        self._update_flags()
+            self._inputs = self._tx_pack(word, self._actual_counts())  # both in range by construction
 
     def _update_flags(self) -> None:
         # the device ORs its flags into the statusword; they are the motion layer's and sim_'s
         self.device.internal_limit = self._limits.limited or self._sim_internal_limit
         self.device.following_error = self._sim_following_error
-
-    def sim_disconnect(self) -> None:
-        """Cut the slave off the line: frames no longer reach it (working counter drops)."""
-        self._connected = False
-
-    def sim_reconnect(self) -> None:
-        """Put the slave back on the line."""
-        self._connected = True
-
-    @property
-    def sim_state(self) -> TwinState:
-        """Snapshot of AL and CiA 402 state, error code and the last applied outputs."""
-        al_state, al_status = self.al_status
-        return TwinState(
-            al_state=al_state,
-            al_status=al_status,
-            cia402_state=self.device.state,
-            error_code=self.device.error_code,
-            controlword=self.device.controlword,
-            target_counts=self._target_counts,
-            mode_of_operation=self._mode(),
-            connected=self._connected,
-        )
 
     # ----- helpers -----
 
@@ -454,20 +373,19 @@ class CspSlaveTwin:
             self._outputs_valid = False
         self._al_state = target
 
-    def _dc_refusal(self) -> int:
-        """The AL status code OP in CSP is refused with for the DC registers, or 0 (module docstring)."""
-        if self._mode() != p402.CSP:
-            return 0
-        regs = self.esc_registers
-        if regs[ecat.ESC_REG_DC_ACTIVATION] & ecat.DC_ACTIVATION_SYNC0 != ecat.DC_ACTIVATION_SYNC0:
-            return ecat.AL_STATUS_INVALID_DC_SYNC
-        return 0 if regs[ecat.ESC_REG_DC_SYNC0_CYCLE] else ecat.AL_STATUS_DC_SYNC0_CYCLE_TIME
-
     def _mapping_ok(self) -> bool:
-        code = mapping_refusal(self._od)
+        code = 0 if self.pdo_mapping != "writable" else mapping_refusal(self._od)
         if code:
             self._refuse(code)
         return not code
+
+    def _value_of(self, index: int, subindex: int) -> Callable[[], int]:
+        """A function giving the present value of an object (computed by the drive, or as stored)."""
+        getter = self._dynamic.get((index, subindex))
+        if getter is not None:
+            return getter
+        entry = self._od[(index, subindex)]
+        return lambda: entry.value  # type: ignore[return-value]
 
     def _mode(self) -> int:
         return int(self._mode_entry.value)
@@ -480,9 +398,3 @@ class CspSlaveTwin:
         if self._mode() != p402.CSP:
             word &= ~p402.SW_DRIVE_FOLLOWS_COMMAND  # bit 12 means "follows" in CSx only (module docstring)
         return word
-
-
-def _flag(on: object) -> bool:
-    if not isinstance(on, bool):
-        raise ValueError(f"on = {on!r}: expected True or False")
-    return on
