@@ -197,9 +197,9 @@ def test_read_and_write_before_activate_are_refused() -> None:
 def test_an_overrun_is_a_device_error_naming_the_call_and_code(rig: tuple[DaqmxDevice, SimDaq, TwinHandle]) -> None:
     dev, board, h = rig
     h.kinder.fire(h.twin, "overrun", None)
-    with pytest.raises(DaqmxError, match=r"^daq: read \(AI\): DAQmx error -209800 \(READ_NOT_COMPLETE_BEFORE_SAMP_CLK") as e:
+    with pytest.raises(DaqmxError, match=r"^daq: read_one_sample \(AI\): DAQmx error -209800 \(READ_NOT_COMPLETE_BEFORE_SAMP_CLK") as e:
         dev.read(0.0)
-    assert e.value.code == -209800 and e.value.call == "read (AI)" and e.value.device == "daq"
+    assert e.value.code == -209800 and e.value.call == "read_one_sample (AI)" and e.value.device == "daq"
     board.tick()
     assert dev.read(0.0).problem is None  # one fault, one failed read
 
@@ -207,7 +207,7 @@ def test_an_overrun_is_a_device_error_naming_the_call_and_code(rig: tuple[DaqmxD
 def test_an_underflow_is_a_device_error_naming_the_call_and_code(rig: tuple[DaqmxDevice, SimDaq, TwinHandle]) -> None:
     dev, board, h = rig
     h.kinder.fire(h.twin, "underflow", None)
-    with pytest.raises(DaqmxError, match=r"^daq: write \(AO\): DAQmx error -209801 \(WRITE_NOT_COMPLETE_BEFORE_SAMP_CLK") as e:
+    with pytest.raises(DaqmxError, match=r"^daq: write_one_sample \(AO\): DAQmx error -209801 \(WRITE_NOT_COMPLETE_BEFORE_SAMP_CLK") as e:
         dev.write({"position": 10e-6})
     assert e.value.code == -209801
     board.sim_underflow(ch.DAC_UNDERFLOW)
@@ -230,7 +230,7 @@ def test_a_device_gone_fails_every_call_and_is_reported_once_at_deactivate() -> 
                 call()
             assert isinstance(e.value, TransportError) and e.value.code == ch.DEV_CANNOT_BE_ACCESSED
         problems = dev.deactivate(lambda: None)
-        assert len(problems) == 1 and "write (AO, hold)" in str(problems[0])
+        assert len(problems) == 1 and "write_one_sample (AO, hold)" in str(problems[0])
     finally:
         dev.close()
         dev.close()  # idempotent, never raises
@@ -303,10 +303,13 @@ def test_the_twin_refuses_what_daqmx_refuses() -> None:
         (lambda: t.ai_channels.add_ai_voltage_chan("Dev2/ai0"), ch.INVALID_DEVICE_ID),
         (lambda: t.ai_channels.add_ai_voltage_chan("Dev1/ai0", min_val=1.0, max_val=1.0), ch.MIN_NOT_LESS_THAN_MAX),
         (lambda: t.ai_channels.add_ai_voltage_chan("Dev1/ai0", min_val=-20.0, max_val=20.0), ch.INVALID_ATTRIBUTE_VALUE),
-        (lambda: t.timing.cfg_samp_clk_timing(1000.0, sample_mode=api.constants.AcquisitionType.FINITE),
-         ch.INVALID_ATTRIBUTE_VALUE),
         (lambda: t.wait_for_next_sample_clock(), ch.WAIT_FOR_NEXT_SAMP_CLK_NOT_SUPPORTED),
     ]
+    out = api.Task()
+    out.ao_channels.add_ao_voltage_chan("Dev1/ao0")
+    # output waveforms are not modelled: refused by name, not served wrongly
+    cases.append((lambda: out.timing.cfg_samp_clk_timing(1000.0, sample_mode=api.constants.AcquisitionType.FINITE),
+                  ch.INVALID_ATTRIBUTE_VALUE))
     for fn, code in cases:
         with pytest.raises(DaqError) as e:
             fn()
@@ -413,7 +416,7 @@ def test_shared_memory_round_trip_paced_by_the_daqs_sample_clock() -> None:
             world.sim_late(3)
             assert [dev.sample_clock_waiter()() for _ in range(3)] == [True, True, True]
             world.sim_overrun()
-            with pytest.raises(DaqmxError, match=r"daq: read \(AI\): DAQmx error -209800"):
+            with pytest.raises(DaqmxError, match=r"daq: read_one_sample \(AI\): DAQmx error -209800"):
                 dev.read(clock.now_s())
             assert dev.read(clock.now_s()).problem is None
         finally:

@@ -14,10 +14,11 @@ when a ``daqmx://<device>`` URL is opened (``pip install '.[daqmx]'``), or the t
 ``Task()``, ``task.ai_channels.add_ai_voltage_chan``, ``task.ao_channels.add_ao_voltage_chan``,
 ``task.timing.cfg_samp_clk_timing(rate, source=..., sample_mode=...)``,
 ``task.timing.samp_clk_rate``, ``task.in_stream.total_samp_per_chan_acquired``, ``start``,
-``read``, ``write``, ``stop``, ``close``, ``constants.AcquisitionType.HW_TIMED_SINGLE_POINT``,
-``errors.DaqError`` (``.error_code``), and ``task.wait_for_next_sample_clock(timeout)`` where the
-API has it (the twin does; nidaqmx-python does not, see ``_wait_for_next_sample_clock``). Sources
-of each fact: ``drivers.daqmx.protocol``.
+``stop``, ``close``, ``stream_readers.AnalogMultiChannelReader(task.in_stream).read_one_sample``,
+``stream_writers.AnalogMultiChannelWriter(task.out_stream).write_one_sample``,
+``constants.AcquisitionType.HW_TIMED_SINGLE_POINT``, ``errors.DaqError`` (``.error_code``), and
+``task.wait_for_next_sample_clock(timeout)`` where the API has it (the twin does; nidaqmx-python
+does not, see ``_wait_for_next_sample_clock``). Sources of each fact: ``drivers.daqmx.protocol``.
 
 Decisions taken here:
 
@@ -31,6 +32,12 @@ Decisions taken here:
   the stage if the amplifier's own set value is not the rig's ``ao_offset_m``).
 * ``fresh``: the AI task's ``in_stream.total_samp_per_chan_acquired``, read before each ``read``,
   grew since the last one (assumed readable in HWTSP; the twin serves it).
+* Every tick reads and writes through nidaqmx's stream reader and writer into two float64 arrays
+  made at ``activate``: nidaqmx's ``Task.read`` asks DAQmx for the channels to read and their
+  type (attribute calls) and builds a numpy array and a list at every call, ``Task.write`` the
+  channels to write and a numpy array (nidaqmx 1.7.0 ``task/_task.py``); ``python -m hil.benchmark.daq_calls`` gives
+  the figures on the twin, and with ``--hardware Dev1`` on a DAQ. The hot path
+  calls them inside its own ``try`` rather than through ``_call``, for the same errors.
 * A DAQ that coerces ``sample_rate_hz`` (``timing.samp_clk_rate`` differs by more than 1 ppm) is
   refused at ``activate``: the loop's period must be the DAQ's. ``check_rig_rate`` is the
   config-time check that the rig's rate equals ``sample_rate_hz``.
@@ -49,6 +56,8 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
+
+import numpy as np
 
 from drivers.base import Device, Reading, WaitCycle, setting
 from drivers.daqmx import protocol as ch
@@ -148,6 +157,11 @@ class DaqmxDevice(Device):
         self._rails = (s.ai_min_V + tol, s.ai_max_V - tol)  # inside both: not clipped (read every tick)
         self._ai: Any = None
         self._ao: Any = None
+        self._reader: Any = None
+        self._writer: Any = None
+        self._in = np.zeros(2)  # position monitor, probe: V, filled in place each tick
+        self._out = np.zeros(1)  # modulation input: V
+        self._daq_error: Any = getattr(getattr(api, "errors", None), "DaqError", None)
         self._acquired = 0
         self._last_V: float | None = None
 
@@ -227,6 +241,10 @@ class DaqmxDevice(Device):
                    min_val=s.ao_min_V, max_val=s.ao_max_V)
         self._call("cfg_samp_clk_timing (AO)", self._ao.timing.cfg_samp_clk_timing, s.sample_rate_hz,
                    source=ch.sample_clock_terminal(dev), sample_mode=hwtsp)
+        self._reader = self._call("AnalogMultiChannelReader", api.stream_readers.AnalogMultiChannelReader,
+                                  self._ai.in_stream)
+        self._writer = self._call("AnalogMultiChannelWriter", api.stream_writers.AnalogMultiChannelWriter,
+                                  self._ao.out_stream)
         self._call("start (AO)", self._ao.start)
         self._call("start (AI)", self._ai.start)
         self._acquired = int(self._call("in_stream.total_samp_per_chan_acquired", getattr, self._ai.in_stream,
@@ -235,10 +253,16 @@ class DaqmxDevice(Device):
     def _read(self, now_s: float) -> Reading:
         if self._ai is None:
             raise DeviceStateError("read() before activate()", device=self.name)
-        s = self.settings
-        acquired = int(self._call("in_stream.total_samp_per_chan_acquired", getattr, self._ai.in_stream,
-                                  "total_samp_per_chan_acquired"))
-        pos_V, force_V = self._call("read (AI)", self._ai.read, timeout=s.timeout_s)
+        s, buf = self.settings, self._in
+        try:
+            acquired = self._ai.in_stream.total_samp_per_chan_acquired
+        except self._daq_error as err:
+            raise self._error("in_stream.total_samp_per_chan_acquired", err) from err
+        try:
+            self._reader.read_one_sample(buf, timeout=s.timeout_s)
+        except self._daq_error as err:
+            raise self._error("read_one_sample (AI)", err) from err
+        pos_V, force_V = float(buf[0]), float(buf[1])
         fresh = acquired > self._acquired
         self._acquired = max(self._acquired, acquired)
         pos_m, force_N = self._pos_scale.to_si(pos_V), self._force_scale.to_si(force_V)
@@ -279,7 +303,11 @@ class DaqmxDevice(Device):
         if self._ao is None:
             raise DeviceStateError("write() before activate()", device=self.name)
         v = self._ao_scale.to_volts(values["position"])
-        self._call("write (AO)", self._ao.write, v, timeout=self.settings.timeout_s)
+        self._out[0] = v
+        try:
+            self._writer.write_one_sample(self._out, timeout=self.settings.timeout_s)
+        except self._daq_error as err:
+            raise self._error("write_one_sample (AO)", err) from err
         self._last_V = v
 
     def sample_clock_waiter(self) -> Callable[[], bool]:
@@ -314,7 +342,9 @@ class DaqmxDevice(Device):
         steps: list[tuple[str, Callable[[], Any]]] = []
         if self._ao is not None and self._last_V is not None:
             last = self._last_V
-            steps.append(("write (AO, hold)", lambda: self._ao.write(last, timeout=self.settings.timeout_s)))
+            self._out[0] = last
+            steps.append(("write_one_sample (AO, hold)",
+                          lambda: self._writer.write_one_sample(self._out, timeout=self.settings.timeout_s)))
         for label, task in (("AI", self._ai), ("AO", self._ao)):
             if task is not None:
                 steps.append((f"stop ({label})", task.stop))
@@ -323,7 +353,7 @@ class DaqmxDevice(Device):
                 self._call(what, fn)
             except DaqmxGoneError as err:
                 # a device that is gone fails every further call the same way: one report is enough
-                self._ai = self._ao = None
+                self._ai = self._ao = self._reader = self._writer = None
                 return [*problems, err]
             except DeviceError as err:
                 problems.append(err)
@@ -339,7 +369,7 @@ class DaqmxDevice(Device):
                 self._call(f"close ({label})", task.close)
             except DeviceError as err:
                 problems.append(err)
-        self._ai = self._ao = None
+        self._ai = self._ao = self._reader = self._writer = None
         return problems
 
     def _close(self) -> None:
@@ -355,6 +385,8 @@ def _import_nidaqmx(device: str) -> Any:
         import nidaqmx
         import nidaqmx.constants
         import nidaqmx.errors
+        import nidaqmx.stream_readers
+        import nidaqmx.stream_writers
     except ImportError as err:
         raise DeviceError(f"a daqmx:// URL needs the nidaqmx package: pip install '.[daqmx]' ({err})",
                           device=device) from err

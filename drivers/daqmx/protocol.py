@@ -47,6 +47,7 @@ URL_FORM = "daqmx://<device>, e.g. daqmx://Dev1"
 _DEVICE_RE = re.compile(r"^[A-Za-z0-9_]+$")
 _AI_RE = re.compile(r"^ai([0-9]{1,2})$")
 _AO_RE = re.compile(r"^ao([0-9])$")
+_RANGE_RE = re.compile(r"^(.*?)([0-9]+)$")
 
 #: ADC and DAC resolution of the card (assumed: NI M/X-series, 16 bits)
 ADC_BITS = 16
@@ -74,6 +75,14 @@ INVALID_ATTRIBUTE_VALUE = -200077
 INVALID_DEVICE_ID = -200220
 INVALID_TASK = -200088
 WAIT_FOR_NEXT_SAMP_CLK_NOT_SUPPORTED = -200863
+SAMPLES_NO_LONGER_AVAILABLE = -200279
+READ_NO_INPUT_CHANS_IN_TASK = -200460
+WRITE_NO_OUTPUT_CHANS_IN_TASK = -200459
+WAIT_UNTIL_DONE_DOES_NOT_INDICATE_DONE = -200560
+WRITE_NUM_CHANS_MISMATCH = -200524
+INVALID_NUM_SAMPS_TO_WRITE = -200622
+#: nidaqmx's own code for a stream reader's or writer's array of the wrong shape (``DAQmxErrors.UNKNOWN``)
+UNKNOWN = -1
 
 #: code -> (DAQmxErrors name, what it means here)
 CODES: dict[int, tuple[str, str]] = {
@@ -101,6 +110,14 @@ CODES: dict[int, tuple[str, str]] = {
     INVALID_TASK: ("INVALID_TASK", "the task was cleared"),
     WAIT_FOR_NEXT_SAMP_CLK_NOT_SUPPORTED: ("WAIT_FOR_NEXT_SAMP_CLK_NOT_SUPPORTED",
                                            "wait for next sample clock needs a hardware-timed single-point task"),
+    SAMPLES_NO_LONGER_AVAILABLE: ("SAMPLES_NO_LONGER_AVAILABLE", "the samples asked for were overwritten in the buffer"),
+    READ_NO_INPUT_CHANS_IN_TASK: ("READ_NO_INPUT_CHANS_IN_TASK", "a read of a task without input channels"),
+    WRITE_NO_OUTPUT_CHANS_IN_TASK: ("WRITE_NO_OUTPUT_CHANS_IN_TASK", "a write to a task without output channels"),
+    WAIT_UNTIL_DONE_DOES_NOT_INDICATE_DONE: ("WAIT_UNTIL_DONE_DOES_NOT_INDICATE_DONE",
+                                             "the task did not complete within the timeout"),
+    WRITE_NUM_CHANS_MISMATCH: ("WRITE_NUM_CHANS_MISMATCH", "the data's channels are not the task's"),
+    INVALID_NUM_SAMPS_TO_WRITE: ("INVALID_NUM_SAMPS_TO_WRITE", "a number of samples this task cannot write"),
+    UNKNOWN: ("UNKNOWN", "an error nidaqmx raises itself (an array of the wrong shape)"),
 }
 #: a wait for the next sample clock that says the loop is late (an error unless DAQmx converts
 #: late errors to warnings; either way the wait returned after the clock it waited for)
@@ -152,6 +169,33 @@ def check_channel(name: str, direction: str, where: str) -> int:
         raise ValueError(f"{where} = {name!r}: expected an analog {'input' if direction == 'ai' else 'output'} "
                          f"channel name {form}")
     return int(m.group(1))
+
+
+def expand_channels(spec: str) -> list[str]:
+    """The physical channels of a DAQmx channel list: ``Dev1/ai0:2, Dev1/ai5`` -> ``Dev1/ai0`` ... ``Dev1/ai5``.
+
+    A range ``<prefix><n>:<m>`` counts up or down from ``n`` to ``m``, both included; the names are
+    not checked here (the board does, with DAQmx's error).
+
+    Raises:
+        ValueError: an empty list or item, or a range that is not ``<prefix><n>:<m>``.
+    """
+    out: list[str] = []
+    for item in (spec.split(",") if isinstance(spec, str) else [None]):
+        item = item.strip() if isinstance(item, str) else ""
+        if not item:
+            raise ValueError(f"physical channel list {spec!r}: expected names such as Dev1/ai0, Dev1/ai0:1")
+        head, sep, last = item.partition(":")
+        if not sep:
+            out.append(item)
+            continue
+        m = _RANGE_RE.match(head)
+        if m is None or not last.isdigit():
+            raise ValueError(f"physical channel range {item!r}: expected <device>/ai<n>:<m> (Dev1/ai0:1)")
+        a, b = int(m.group(2)), int(last)
+        step = 1 if b >= a else -1
+        out.extend(f"{m.group(1)}{k}" for k in range(a, b + step, step))
+    return out
 
 
 def physical_channel(device: str, channel: str) -> str:

@@ -30,6 +30,11 @@ Decisions taken here:
   error bits; the 30DV's and d-Drive's unsolicited ``?ERR`` lines do the same whenever they come.
   The error bits stay until a later error line changes them (the NV40's twin reports each change,
   the return to no error included: assumed, the manual was not found, docs/protocols.md 5.5).
+* An NV40 ``ErrorCode,<n>`` line (its refusal of a command) answers the oldest outstanding
+  query, which is dropped and not sent again (the same bytes would be refused again). At bring-up
+  it fails ``activate`` naming the query and the code; in operation it is counted
+  (``refused_commands``, ``last_refusal``), not a problem: the query is asked again at its next
+  time, and a position that never comes is a reading that is never fresh.
 * ``problem`` names every cause at once, joined by "; ": error bits (OVL, UDL, ...), a status
   word without the actuator ready/plugged bit, closed loop lost, NV40 remote control off, and a
   silent amplifier (no reply to a query within ``reply_timeout_s`` of ``now_s``). ``obeys`` is
@@ -44,15 +49,21 @@ Decisions taken here:
   that input would otherwise not move. Off, nothing is sent: a front-panel choice stays.
 * ``deactivate`` leaves the stage where it is: a piezo under its amplifier holds the last set
   value (closed loop stays on); the NV40 gets remote control off (``setk,<ch>,0``).
-* Writes never block: bytes the port does not take at once (XOFF held) wait in an output queue
-  sent first on the next call; more than ``MAX_PENDING_TX_BYTES`` waiting is a ``TransportError``.
+* The line itself (the output queue that never blocks, the splitter, the queries in order) is
+  ``drivers.piezojena.link``; this module gives the replies their meaning.
+* The port is polled at most every ``poll_every_s`` (``read`` between two polls returns the last
+  reading, not fresh): a serial line for set-up and status gains nothing from being read at a
+  10 kHz loop's rate, and each poll costs the loop a system call or two. ``poll_every_s = 0``
+  (the default) derives it from the line: one byte's time at the dialect's rate, but at least
+  ``MIN_POLL_S`` (1 ms: the issue's bound of 1 kHz; a byte at 19200 baud takes 0.52 ms, at
+  115200 baud 87 µs, so a poll finds at most a few bytes more than a per-tick one would, and a
+  reply is seen at most 1 ms later). A rig whose period is longer polls every tick, as before.
 """
 from __future__ import annotations
 
 import dataclasses
 import math
 import numbers
-from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -62,34 +73,18 @@ import serial
 from drivers.base import Device, Reading, WaitCycle, check_settings, setting
 from drivers.errors import DeviceError, DeviceStateError, DeviceTimeoutError, TransportError
 from drivers.piezojena import protocol as p
-from drivers.serial_url import split_serial_url
+from drivers.piezojena.link import URL_FORMS, Link, parse_url
 from drivers.transport import open_serial
 
-__all__ = ["PiezoJenaDevice", "parse_url"]
+__all__ = ["PiezoJenaDevice", "URL_FORMS", "parse_url"]
 
-URL_FORMS = ("serial:///dev/ttyUSB0?model=nv40 (or 30dv, ddrive), a plain device path such as /dev/ttyUSB0, "
-             "or a pyserial URL (loop://, socket://host:port, spy://..., rfc2217://host:port)")
-#: the URL's options
-_URL_OPTIONS = ("model",)
 #: the model the settings name when none is configured
 DEFAULT_MODEL = "nv40"
 #: an NV40 query answered with ERROR is sent again at most this often
 MAX_TRIES = 3
-#: the most bytes kept waiting for a port that does not take them (XOFF held)
-MAX_PENDING_TX_BYTES = 1024
-#: the largest read per tick, bytes
-MAX_READ_BYTES = 65536
+#: the shortest derived poll interval of the port, s (at most 1 kHz)
+MIN_POLL_S = 1.0e-3
 _MODELS = tuple(p.DIALECTS)
-
-
-@dataclass(slots=True)
-class _Asked:
-    """A query waiting for its reply: its kind, bytes, when it was sent (s) and how often."""
-
-    kind: str
-    data: bytes
-    sent_s: float | None
-    tries: int = 1
 
 
 class PiezoJenaDevice(Device):
@@ -125,6 +120,8 @@ class PiezoJenaDevice(Device):
         position_every_s: float = setting(0.0, unit="s", lo=0.0, hi=60.0, doc="the shortest time between two "
                                           "position queries (0: as soon as the last is answered); an amplifier beside "
                                           "a fast DAQ, there for set-up and status, needs no position at the loop's rate")
+        poll_every_s: float = setting(0.0, unit="s", lo=0.0, hi=1.0, doc="the shortest time between two polls of "
+                                      "the port (0: derived from the line, one byte's time but at least 1 ms)")
         period_s: float = setting(0.001, unit="s", lo=1e-4, hi=1.0, doc="the rig's loop period: bring-up waits "
                                   "count reply_timeout_s / period_s wait cycles")
 
@@ -157,9 +154,9 @@ class PiezoJenaDevice(Device):
         self._d = p.dialect(s.model)
         self._ch = 0 if s.model == "30dv" else s.channel
         self._port = port
-        self._lines = p.LineSplitter()
-        self._tx = bytearray()
-        self._asked: deque[_Asked] = deque()
+        self._link = Link(port, name)
+        self._asked = self._link.asked
+        self._send = self._link.send
         self._got: dict[str, int] = {}
         self._last: dict[str, p.Reply] = {}
         self._errors = 0
@@ -171,6 +168,9 @@ class PiezoJenaDevice(Device):
         self._query_every_s = self.settings.position_every_s
         self._next_query_s = -math.inf
         self._wait_cycles = max(1, math.ceil(s.reply_timeout_s / s.period_s))
+        self._poll_s = self.poll_interval_s(s)
+        self._next_poll_s = -math.inf
+        self._between: Reading | None = None  # the last reading, not fresh: what a tick between polls returns
         self._identity = {"kind": self.kind, "model": f"{s.model} ({self._d.title})"}
         if s.model != "30dv":
             self._identity["channel"] = str(s.channel)
@@ -178,8 +178,9 @@ class PiezoJenaDevice(Device):
         self._identity["travel"] = f"{s.travel_m * 1e6:g} µm"
         self.garbage_lines = 0
         self.last_garbage = ""
-        self.bytes_sent = 0
-        self.bytes_received = 0
+        self.refused_commands = 0
+        self.last_refusal = ""
+        self._refused: str | None = None  # the kind of the last query refused
 
     # -- opening -----------------------------------------------------------------------------
     @classmethod
@@ -227,6 +228,23 @@ class PiezoJenaDevice(Device):
         values = (s.travel_m * 1e6, s.voltage_min_V, s.voltage_max_V)
         longest = max((p.format_value(v) for v in values), key=len)
         return p.cycle_bytes(d, longest) * p.BITS_PER_BYTE / d.baudrate
+
+    @staticmethod
+    def poll_interval_s(settings: Any) -> float:
+        """How often the port is polled in operation, s: ``poll_every_s``, or derived from the line."""
+        if settings.poll_every_s > 0.0:
+            return float(settings.poll_every_s)
+        return max(MIN_POLL_S, p.BITS_PER_BYTE / p.dialect(settings.model).baudrate)
+
+    @property
+    def bytes_sent(self) -> int:
+        """Bytes the port took so far."""
+        return self._link.bytes_sent
+
+    @property
+    def bytes_received(self) -> int:
+        """Bytes read from the port so far."""
+        return self._link.bytes_received
 
     @classmethod
     def position_range_m(cls, settings: Any) -> tuple[float, float]:
@@ -307,6 +325,9 @@ class PiezoJenaDevice(Device):
         self._asked.clear()  # every bring-up query was answered; operation times its own
 
     def _read(self, now_s: float) -> Reading:
+        if now_s < self._next_poll_s and self._between is not None:
+            return self._between
+        self._next_poll_s = now_s + self._poll_s - 1e-9  # 1 ns: n periods summed in floating point
         self._fresh = False
         self._pump(now_s)
         s, d, ch = self.settings, self._d, self._ch
@@ -326,16 +347,18 @@ class PiezoJenaDevice(Device):
         if self._silent_since is not None:
             problems.append(f"the amplifier is silent: no reply within reply_timeout_s = {s.reply_timeout_s:g} s "
                             f"to a query sent at t = {self._silent_since:.4f} s")
-        if now_s >= self._next_query_s and not any(a.kind == "position" for a in self._asked):
+        if now_s >= self._next_query_s and not self._link.asking("position"):
             self._send(p.position_query(d, ch), "position", now_s)
             self._next_query_s = now_s + self._query_every_s - 1e-9
         if self._next_status_s is None:
             self._next_status_s = now_s + s.status_every_s
-        elif now_s >= self._next_status_s and not any(a.kind == "status" for a in self._asked):
+        elif now_s >= self._next_status_s and not self._link.asking("status"):
             self._send(p.status_query(d, ch), "status", now_s)
             self._next_status_s = now_s + s.status_every_s
-        return Reading({"position": self._position_m}, fresh=self._fresh, problem="; ".join(problems) or None,
-                       obeys=self._silent_since is None)
+        r = Reading({"position": self._position_m}, fresh=self._fresh, problem="; ".join(problems) or None,
+                    obeys=self._silent_since is None)
+        self._between = Reading(r.values, fresh=False, problem=r.problem, obeys=r.obeys) if r.fresh else r
+        return r
 
     def _write(self, values: Mapping[str, float]) -> None:
         if "position" in values:
@@ -345,12 +368,12 @@ class PiezoJenaDevice(Device):
         if self._d.remote_cmd:
             self._send(p.remote_command(self._d, self._ch, False))
         for _ in range(self._wait_cycles):
-            if not self._tx:
+            if not self._link.tx:
                 break
             wait_cycle()
-            self._flush()
-        if self._tx:
-            return [TransportError(f"{len(self._tx)} bytes never left for the amplifier (XOFF held?)", device=self.name)]
+            self._link.flush()
+        if self._link.tx:
+            return [TransportError(f"{len(self._link.tx)} bytes never left for the amplifier (XOFF held?)", device=self.name)]
         return []
 
     def _close(self) -> None:
@@ -384,6 +407,7 @@ class PiezoJenaDevice(Device):
     def _ask(self, query: bytes, kind: str, wait_cycle: WaitCycle) -> p.Reply:
         """Send a bring-up query and wait, in wait cycles, for its reply."""
         before = self._got.get(kind, 0)
+        self._refused = None
         self._send(query, kind, None)
         cycles, tries = 0, 1
         while cycles < self._wait_cycles:
@@ -392,6 +416,10 @@ class PiezoJenaDevice(Device):
             self._pump(None)
             if self._got.get(kind, 0) > before:
                 return self._last[kind]
+            if self._refused == kind:
+                raise DeviceStateError(f"the amplifier refused a command (waiting for the reply to {query!r}): "
+                                       f"{self.last_refusal}: is this a {self._d.title} with channel {self._ch} "
+                                       f"fitted?", device=self.name)
             again = next((a.tries for a in self._asked if a.kind == kind), tries)
             if again != tries:  # answered with ERROR and sent again: a fresh wait for the new try
                 cycles, tries = 0, again
@@ -401,18 +429,9 @@ class PiezoJenaDevice(Device):
 
     def _pump(self, now_s: float | None) -> None:
         """Read every byte waiting, act on each complete line, send what is queued."""
-        self._flush()
-        try:
-            # in_waiting only says whether to read: pyserial's socket:// port reports 1 whenever
-            # anything is there, and a read with timeout 0 returns what is buffered
-            n = self._port.in_waiting
-            data = self._port.read(MAX_READ_BYTES) if n > 0 else b""
-        except OSError as err:
-            raise TransportError(f"reading the amplifier's port failed: {err}", device=self.name) from err
-        self.bytes_received += len(data)
-        for line in self._lines.feed(data):
+        for line in self._link.read_lines():
             self._line(line, now_s)
-        self._flush()
+        self._link.flush()
 
     def _line(self, line: str, now_s: float | None) -> None:
         d, ch = self._d, self._ch
@@ -424,6 +443,12 @@ class PiezoJenaDevice(Device):
                 self._asked.popleft()  # most likely its garbled reply
             return
         self._silent_since = None
+        if r.kind == "refused":
+            self.refused_commands += 1
+            self.last_refusal = f"ErrorCode {r.word} ({p.REFUSALS.get(r.word, 'a code not known here')})"
+            if self._asked:  # a refused set / setk (no query of its own) takes the oldest query's place
+                self._refused = self._asked.popleft().kind
+            return
         if r.kind == "error":
             bits = p.error_bits(d, r, ch)
             if bits is not None:
@@ -449,47 +474,3 @@ class PiezoJenaDevice(Device):
             self._status = r.word
         elif r.kind == "identity":  # the NV40's prompt, or a 30DV's power-up / a d-Drive's banner
             self._identity["device"] = r.text
-
-    def _send(self, data: bytes, kind: str | None = None, now_s: float | None = None, *, tries: int = 1) -> None:
-        if not data:
-            return
-        self._tx += data
-        if kind is not None:
-            self._asked.append(_Asked(kind, data, now_s, tries))
-        self._flush()
-
-    def _flush(self) -> None:
-        if not self._tx:
-            return
-        port = self._port
-        try:
-            queued = getattr(port, "out_waiting", 0)
-            if queued + len(self._tx) > MAX_PENDING_TX_BYTES:
-                n = 0  # the port holds bytes already (XOFF): a write now could spin in pyserial
-            else:
-                n = port.write(bytes(self._tx))
-        except serial.SerialTimeoutException:
-            n = 0  # a pipe with no room: nothing was written
-        except OSError as err:
-            raise TransportError(f"writing {bytes(self._tx)!r} to the amplifier failed: {err}", device=self.name) from err
-        n = len(self._tx) if n is None else n
-        del self._tx[:n]
-        self.bytes_sent += n
-        if len(self._tx) > MAX_PENDING_TX_BYTES:
-            raise TransportError(f"{len(self._tx)} bytes wait for the amplifier's port (more than "
-                                 f"{MAX_PENDING_TX_BYTES}): XOFF held or the line stuck", device=self.name)
-
-
-def parse_url(url: str) -> tuple[str, str | None]:
-    """Split a serial URL into the device path (a pyserial URL whole) and the model it names (None: not named).
-
-    ``hil check`` calls it, so a malformed URL is a config error before any port is opened.
-
-    Raises:
-        ValueError: naming what is wrong and the expected form.
-    """
-    path, options = split_serial_url(url, "piezojena", URL_FORMS, _URL_OPTIONS)
-    model = options.get("model")
-    if model is not None and model not in p.DIALECTS:
-        raise ValueError(f"piezojena URL {url!r}: model={model!r}: expected one of {', '.join(_MODELS)}")
-    return path, model

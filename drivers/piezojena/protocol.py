@@ -312,8 +312,9 @@ class Reply:
     """One parsed line from an amplifier.
 
     Attributes:
-        kind: ``"position"``, ``"status"``, ``"loop"``, ``"identity"``, ``"version"``, ``"error"``
-            or ``"other"`` (a well-formed reply to something the driver does not ask).
+        kind: ``"position"``, ``"status"``, ``"loop"``, ``"identity"``, ``"version"``, ``"error"``,
+            ``"refused"`` (an NV40 ``ErrorCode``: ``word`` its code) or ``"other"`` (a well-formed
+            reply to something the driver does not ask).
         channel: the channel it names, None where the dialect names none.
         value: the number it carries (position µm / V, version, loop 0/1), NaN if none.
         word: the status word, or the error bits for ``channel`` (NV40: see ``words``).
@@ -365,6 +366,8 @@ def parse_reply(d: Dialect, line: str) -> Reply | None:
     f = [p.strip() for p in text.split(",")]
     head, rest = f[0], f[1:]
     try:
+        if d is NV40 and head == REFUSAL_TAG:
+            return Reply("refused", None, word=_int(rest[0]), text=text) if len(rest) == 1 else None
         if head == d.error_tag:
             if d is NV40:
                 words = tuple(_hex(x) for x in rest)
@@ -462,6 +465,18 @@ def reply(d: Dialect, name: str, channel: int | None, value: str) -> bytes:
 def status_reply(d: Dialect, channel: int, word: int) -> bytes:
     """``STATUS,<ch>,<w>`` (NV40) or ``stat[,<ch>],<w>``."""
     return reply(d, d.status_reply, channel, str(word))
+
+
+#: the NV40's reply to a command it refuses, ``ErrorCode,<n>`` (psj-lib ``nv_family_device.py``:
+#: ``_handle_error`` and ``ERROR_MAP``, decimal ``int(...)``): its codes, what psj-lib names them
+REFUSAL_TAG = "ErrorCode"
+REFUSALS = {11: "unknown command", 15: "unknown channel", 16: "unknown channel", 17: "parameter missing",
+            18: "admissible parameter range exceeded", 25: "actuator not connected"}
+
+
+def refusal_line(code: int) -> bytes:
+    """``ErrorCode,<code>`` with the NV40's line end."""
+    return f"{REFUSAL_TAG},{code}".encode("ascii") + NV40.reply_end
 
 
 def error_line(d: Dialect, channel: int, words: tuple[int, ...]) -> bytes:

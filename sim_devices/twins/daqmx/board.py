@@ -22,6 +22,11 @@ Block layout (little-endian, ``BLOCK_SIZE`` bytes)::
     320   u32                   output seq (odd while writing)                     runtime
     328   u64                   writes so far                                      runtime
     336   f64 x 4               AO volts                                           runtime
+    512   f64 x 16 x RING       the AI volts of sample clock n at row n % RING     world
+
+The ring is the board's acquisition buffer, which buffered (finite, continuous) tasks read: row
+n is written before the counter says n, and a reader that finds the counter ``RING`` or more past
+the first row it read has read overwritten rows (DAQmx -200279).
 
 A fault request is a counter the world raises; each ``SimNidaqmx`` keeps how many it has served.
 Each side writes only its own region, under a sequence lock (odd while writing; the reader
@@ -43,18 +48,21 @@ import math
 import os
 import secrets
 import struct
+import time
 from multiprocessing.shared_memory import SharedMemory
 from typing import Any
 
 from drivers.daqmx import protocol as ch
-from sim_devices.twins.daqmx.nidaqmx_names import DaqError
 from sim_devices.twins.ethercat.shm_wire import _attach_untracked
 
 MAGIC = b"HDAQ"
-LAYOUT_VERSION = 1
+LAYOUT_VERSION = 2
 N_AI = 16
 N_AO = 4
-BLOCK_SIZE = 512
+#: sample clocks the acquisition buffer holds (assumed: 0.1 s at 10 kHz; a DAQmx buffer is set per task)
+RING = 1024
+_RING = 512
+BLOCK_SIZE = _RING + RING * N_AI * 8
 AI_RANGE_V = (-10.0, 10.0)
 AO_RANGE_V = (-10.0, 10.0)
 SEQLOCK_RETRIES = 100
@@ -69,9 +77,19 @@ _WRITES = 328
 _AO = 336
 _SAMPLE = struct.Struct(f"<Q{N_AI}d")
 _OUTPUT = struct.Struct(f"<Q{N_AO}d")
+_ROW = struct.Struct(f"<{N_AI}d")
+_COUNT_ONLY = struct.Struct("<Q")
 _F_OVERRUN, _F_OVERRUN_CODE, _F_UNDERFLOW, _F_UNDERFLOW_CODE, _F_LATE, _F_GONE = range(6)
 _FAULT_INDEX = {"overrun": _F_OVERRUN, "underflow": _F_UNDERFLOW, "late": _F_LATE}
 _CODES = 2**ch.ADC_BITS - 1
+
+def _daq_error(message: str, code: int) -> Exception:
+    """nidaqmx's ``DaqError`` (or the twin's stand-in), imported when first raised: the world
+    process, which owns a board but raises none, never pays nidaqmx's import."""
+    from sim_devices.twins.daqmx.nidaqmx_names import DaqError
+
+    return DaqError(message, code)
+
 
 def _quantise(volts: float, lo: float, hi: float) -> float:
     """What a 16-bit converter over [lo, hi] makes of ``volts`` (clipped at the ends)."""
@@ -86,13 +104,13 @@ def _channel_index(name: str, direction: str, device: str) -> int:
     """``ai3`` / ``Dev1/ai3`` -> 3 on this board, or a DaqError as DAQmx gives."""
     dev, _, chan = name.rpartition("/")
     if dev and dev != device:
-        raise DaqError(f"Device identifier is invalid: {dev!r} (this board is {device!r})", ch.INVALID_DEVICE_ID)
+        raise _daq_error(f"Device identifier is invalid: {dev!r} (this board is {device!r})", ch.INVALID_DEVICE_ID)
     try:
         k = ch.check_channel(chan, direction, "channel")
     except ValueError:
         k = -1
     if not 0 <= k < (N_AI if direction == "ai" else N_AO):
-        raise DaqError(f"Physical channel specified does not exist on this device: {name!r}", ch.PHYSICAL_CHAN_DOES_NOT_EXIST)
+        raise _daq_error(f"Physical channel specified does not exist on this device: {name!r}", ch.PHYSICAL_CHAN_DOES_NOT_EXIST)
     return k
 
 
@@ -134,6 +152,7 @@ class SimDaq:
         self._staged = [0.0] * N_AI
         self._world_seq = 0
         self._out_seq = 0
+        self._shadow: list[Any] | None = None  # [writes, AO volts...] as this view last wrote them
         self._ticked = 0  # the world's own count of its ticks (only the world ticks)
 
     @classmethod
@@ -160,6 +179,7 @@ class SimDaq:
         self._u32.release()
         self._buf = memoryview(bytearray(BLOCK_SIZE))
         self._u32 = self._buf.cast("I")
+        self._shadow = None
         shm.close()
         if self._owner:
             try:
@@ -207,6 +227,7 @@ class SimDaq:
 
     def _publish(self, count: int) -> None:
         u32 = self._u32
+        _ROW.pack_into(self._buf, _RING + (count % RING) * _ROW.size, *self._staged)
         self._world_seq = (self._world_seq + 1) & 0xFFFFFFFF
         u32[_WORLD // 4] = self._world_seq  # odd: writing
         _SAMPLE.pack_into(self._buf, _COUNT, count, *self._staged)
@@ -225,25 +246,44 @@ class SimDaq:
     # -- reads of either side, consistent under the sequence locks -------------------------------
     @property
     def sample_count(self) -> int:
-        """Sample clocks so far."""
-        return self.sample()[0]
+        """Sample clocks so far (the counter alone: read every tick, so not the whole sample)."""
+        return _seq_read(self._buf, self._u32, _WORLD, _COUNT_ONLY, _COUNT)[0]
 
     def sample(self) -> tuple[int, tuple[float, ...]]:
         """(sample clocks so far, the AI volts of the newest one)."""
         return _seq_read(self._buf, self._u32, _WORLD, _SAMPLE, _COUNT)
+
+    def history(self, first: int, last: int) -> list[tuple[float, ...]]:
+        """The AI volts of sample clocks ``first`` .. ``last`` (both included) from the ring.
+
+        Raises:
+            DaqError: -200279 (SAMPLES_NO_LONGER_AVAILABLE) when a row asked for was overwritten,
+                -200284 (SAMPLES_NOT_YET_AVAILABLE) when ``last`` has not come yet.
+        """
+        if last > self.sample_count:
+            raise _daq_error(f"sample clock {last} has not come yet", ch.SAMPLES_NOT_YET_AVAILABLE)
+        rows = [_ROW.unpack_from(self._buf, _RING + (n % RING) * _ROW.size) for n in range(first, last + 1)]
+        if self.sample_count - first >= RING:
+            raise _daq_error(f"Attempted to read samples that are no longer available: sample clock {first} was "
+                           f"overwritten (the buffer holds {RING})", ch.SAMPLES_NO_LONGER_AVAILABLE)
+        return rows
 
     def outputs(self) -> tuple[int, tuple[float, ...]]:
         """(writes so far, the AO volts)."""
         return _seq_read(self._buf, self._u32, _OUT, _OUTPUT, _WRITES)
 
     def _write_ao(self, k: int, volts: float) -> None:
-        writes, ao = self.outputs()
-        values = list(ao)
-        values[k] = volts
+        # one view writes the outputs (it keeps the sequence word too): its copy is the block's
+        if self._shadow is None:
+            writes, ao = self.outputs()
+            self._shadow = [writes, *ao]
+        values = self._shadow
+        values[0] += 1
+        values[k + 1] = volts
         u32 = self._u32
         self._out_seq = (self._out_seq + 1) & 0xFFFFFFFF
         u32[_OUT // 4] = self._out_seq  # odd: writing
-        _OUTPUT.pack_into(self._buf, _WRITES, writes + 1, *values)
+        _OUTPUT.pack_into(self._buf, _WRITES, *values)
         self._out_seq = (self._out_seq + 1) & 0xFFFFFFFF
         u32[_OUT // 4] = self._out_seq
 
@@ -262,3 +302,41 @@ def _seq_read(buf: Any, u32: Any, seq_at: int, body: struct.Struct, body_at: int
     # the writer was preempted inside its few stores: the values are at most one update apart
     values = body.unpack_from(buf, body_at)
     return int(values[0]), values[1:]
+
+
+def run_loopback_board(conn: Any, period_s: float = 1e-4, loop: tuple[str, str] = ("ao0", "ai0"),
+                       fixed: dict[str, float] | None = None, max_s: float = 30.0) -> None:
+    """A stand-alone real-time board for tests and benchmarks (run it in its own process).
+
+    Creates a shared board, sends its spec ``("daqmx_shm", name, "Dev1")`` over ``conn``, then
+    every ``period_s`` (sleeping between steps, catching up in a burst when late, as the world
+    process does) copies the output ``loop[0]`` to the input ``loop[1]``, holds the ``fixed``
+    inputs and ticks, until ``conn`` receives anything or closes, the parent dies, or ``max_s``
+    passes. Unlinks the board on the way out.
+    """
+    import ctypes
+
+    try:  # 1 ns timer slack, as the world process: the default 50 µs would make every step late
+        ctypes.CDLL(None).prctl(29, ctypes.c_ulong(1), 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
+    board = SimDaq(shared=True)
+    parent = os.getppid()
+    try:
+        for chan, v in (fixed or {}).items():
+            board.set_ai(chan, v)
+        conn.send(("daqmx_shm", board.name, board.device))
+        t0 = time.perf_counter()
+        n = 0
+        while os.getppid() == parent and not conn.poll() and n * period_s < max_s:
+            n += 1
+            delay = t0 + n * period_s - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            board.set_ai(loop[1], board.ao(loop[0]))
+            board.tick()
+    except (EOFError, BrokenPipeError, OSError):
+        pass
+    finally:
+        board.close()
+        conn.close()

@@ -63,13 +63,14 @@ class DaqmxKind(TwinKind):
     def make(self, name: str, settings: Any, params: dict[str, Any], *, realtime: bool, seed: int,
              offset_N_Nm: tuple[float, ...], shared: dict[str, Any]) -> TwinHandle:
         from sim_devices.twins.daqmx.board import SimDaq
-        from sim_devices.twins.daqmx.twin import SimNidaqmx
 
         board = SimDaq(shared=realtime)
         tw = DaqmxTwin(board, settings)
-        if realtime:
+        if realtime:  # the world owns the board; the runtime's SimNidaqmx (and nidaqmx's import) is attach's
             return TwinHandle(name, self.kind, tw, ("daqmx_shm", board.name, board.device), closers=[board.close],
                               kinder=self)
+        from sim_devices.twins.daqmx.twin import SimNidaqmx
+
         return TwinHandle(name, self.kind, tw, SimNidaqmx(board), closers=[board.close], kinder=self)
 
     def sense(self, twin: Any, t_s: float, wrench: Sequence[float], *, publish: bool) -> None:

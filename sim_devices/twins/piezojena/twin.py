@@ -38,8 +38,10 @@ Decisions taken here:
   not found, docs/protocols.md 5.5). Channels other than ``channel`` read back their target.
 * ``sim_unplug``: status loses the plugged/ready bit (and closed loop), the NV40 reports 0x0001,
   the d-Drive 32768 (not ready, assumed); the actuator gets no voltage, so the target becomes its
-  0 V position. Unknown commands and bad values are ignored (d-Drive: "no response even with
-  invalid input"); the 30DV prints a firmware line at power-up (5.4).
+  0 V position. The 30DV and d-Drive ignore unknown commands and bad values (d-Drive: "no response
+  even with invalid input"); the NV40 answers them ``ErrorCode,<n>`` and XON, psj-lib's NV-family
+  refusal, with the codes ``sim_devices.twins.piezojena.refusals`` decides. The 30DV prints a
+  firmware line at power-up (5.4).
 * XON (docs/protocols.md 5.4, psj-lib): every answer to a command ends with XON after its line end;
   each command the twin acts on without a text reply (``set``, ``setk``, ``cloop``/``cl`` with a
   value, ``modon``/``sr``/``setf`` with a value) is acknowledged by a bare XON, also when the
@@ -66,6 +68,9 @@ from dataclasses import dataclass
 from drivers.piezojena import protocol as p
 from sim_devices.plants.piezo import STAGE_BANDWIDTH_HZ, STAGE_DAMPING_RATIO, STAGE_MAX_SPEED_MPS
 from sim_devices.transports.serial_end import SerialEnd, SerialTwin
+from sim_devices.twins.piezojena.controls import TwinControls
+from sim_devices.twins.piezojena.refusals import nv40_refusal
+from sim_devices.twins.piezojena.refusals import number as _number
 
 PIPE_PORT_NAME = "pipe:piezojena"
 #: the standing-alone stage model's integration step, s
@@ -96,7 +101,7 @@ class _Channel:
     sci: bool = False
 
 
-class PiezoJenaTwin(SerialTwin):
+class PiezoJenaTwin(TwinControls, SerialTwin):
     """A piezosystem jena amplifier and its stage on a pty or a byte pipe."""
 
     def __init__(self, model: str = "nv40", *, channels: int = 3, travel_m: float = 200e-6, endpoint: str = "pipe",
@@ -293,7 +298,10 @@ class PiezoJenaTwin(SerialTwin):
             self.sim_commands.append(line)
             if not self._silent:
                 cmd = p.parse_command(self._d, line)
-                if cmd is not None:
+                code = nv40_refusal(cmd, self._n) if self._d is p.NV40 else 0
+                if code:
+                    self._write(p.refusal_line(code) + p.ACK)  # in place of the reply: no pending ERROR line
+                elif cmd is not None:
                     self._execute(cmd)
                     self._report_errors()
         self._report_errors()
@@ -429,43 +437,6 @@ class PiezoJenaTwin(SerialTwin):
         """The bare XON that acknowledges a command without a text reply."""
         self._write(p.ACK)
 
-    # -- test controls -----------------------------------------------------------------------
-    def sim_silent(self) -> None:
-        """From now on answer nothing and report nothing (the amplifier hangs)."""
-        self._silent = True
-
-    def sim_error(self, bits: int) -> None:
-        """Raise raw error bits of the dialect's word on the stage channel."""
-        if isinstance(bits, bool) or not isinstance(bits, int) or not 0 < bits <= 0xFFFF:
-            raise ValueError(f"bits = {bits!r}: expected error bits in [0x0001, 0xFFFF]")
-        self._ch[self.channel].forced |= bits
-        self._report_errors()
-
-    def sim_overload(self) -> None:
-        """Raise OVL (the loop saturated above its range) on the stage channel."""
-        self.sim_error(self._d.ovl)
-
-    def sim_underload(self) -> None:
-        """Raise UDL (the loop saturated below its range) on the stage channel."""
-        self.sim_error(self._d.udl)
-
-    def sim_clear_errors(self) -> None:
-        """Drop the error bits raised by ``sim_error`` / ``sim_overload`` / ``sim_underload``."""
-        self._ch[self.channel].forced = 0
-        self._report_errors()
-
-    def sim_unplug(self) -> None:
-        """Unplug the stage channel's actuator: no voltage, no measuring system, the error reported."""
-        ch = self._ch[self.channel]
-        ch.plugged = False
-        ch.closed = False
-        self._report_errors()
-
-    def sim_inject(self, raw: bytes) -> None:
-        """Write raw bytes (garbage, partial lines) toward the driver now."""
-        self._check_open()
-        self._write(bytes(raw))
-
     # -- internals ---------------------------------------------------------------------------
     def _receive(self) -> bytes:
         data = self._port.receive()
@@ -479,11 +450,3 @@ class PiezoJenaTwin(SerialTwin):
 
     def _check_open(self) -> None:
         self._port.check_open()
-
-
-def _number(text: str) -> float | None:
-    try:
-        v = float(text)
-    except ValueError:
-        return None
-    return v if math.isfinite(v) else None
