@@ -38,7 +38,7 @@ def test_perf_loop_json(tmp_path: Path) -> None:
     assert main(["perf", "loop", "--rates", "500", "--seconds", "1", "--json", str(out), "--rig", str(DEFAULT_RIG)]) == 0
     rows = json.loads(out.read_text())
     assert [(r["rate_hz"], r["loop"]) for r in rows] == [(500.0, "bare"), (500.0, "default")]
-    assert all(set(r) == {"rate_hz", "loop", "miss_rate", "p99_frac", "p999_frac"} for r in rows)
+    assert all(set(r) == {"rate_hz", "loop", "miss_rate", "p99_frac", "p999_frac", "tick_p50_us"} for r in rows)
 
 
 def test_perf_loop_with_a_foxglove_client_attached(tmp_path: Path, capsys, monkeypatch) -> None:
@@ -49,10 +49,10 @@ def test_perf_loop_with_a_foxglove_client_attached(tmp_path: Path, capsys, monke
                  "--rig", str(DEFAULT_RIG)]) == 0
     text = capsys.readouterr().out
     lines = text.splitlines()
-    assert lines[1].split() == ["rate_hz", "loop", "ticks", "misses", "miss_rate", "p99/T", "p99.9/T", "max/T"]
+    assert lines[1].split() == ["rate_hz", "loop", "ticks", "misses", "miss_rate", "p99/T", "p99.9/T", "max/T", "tick", "p50", "µs"]
     by_loop = {ln.split()[1]: ln.split() for ln in lines[2:] if ln.split()[1] in ("bare", "default", "default+foxglove")}
     assert set(by_loop) == {"bare", "default", "default+foxglove"}
-    assert all(len(r) == 8 for r in by_loop.values())   # the same columns for every loop
+    assert all(len(r) == 9 for r in by_loop.values())   # the same columns for every loop
     assert "rig+foxglove/bare: miss_rate" in text and "rig/bare: miss_rate" in text
     client = next(ln for ln in lines if ln.split()[1] == "client").split()
     assert int(client[2]) > 0 and client[3] == "messages"

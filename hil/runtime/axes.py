@@ -19,6 +19,10 @@ Decisions taken here:
   ``hold_ki_N_per_m_s``): they depend on the axis's mass and friction.
 * A motion axis's path starts where the axis stands at the first tick; it holds there before its
   start time and at its end after it, and holds its last command once the run stops or faults.
+* ``ForceAxis.values`` fills one dict per axis, made once, instead of a new dict every tick (issue 18:
+  the lean 10 kHz tick). It has exactly one key, overwritten on every call, so a tick's command never
+  carries a value of an earlier tick; a device must not keep the dict past its ``write`` (none of
+  this project's drivers does: they convert the value and send it at once).
 """
 from __future__ import annotations
 
@@ -49,6 +53,8 @@ class ForceAxis:
         self._period = period_s
         self._x_prev = NAN
         self.v = NAN
+        self._command_key = "torque" if self.torque else self.interface
+        self._command = {self._command_key: NAN}  # refilled by ``values`` every tick
 
     def measure(self, x_m: float, v_m_per_s: float) -> None:
         """This tick's position and speed (speed from positions where the device gives none)."""
@@ -76,10 +82,11 @@ class ForceAxis:
         self._integral = 0.0
 
     def values(self, u: float) -> dict[str, float]:
-        """The command interface's values for a position (m) or a force (N along the axis)."""
-        if self.torque:
-            return {"torque": u * self._k}
-        return {self.interface: u}
+        """The command interface's values for a position (m) or a force (N along the axis).
+
+        The same dict every call, holding only this call's value (see "Decisions taken here")."""
+        self._command[self._command_key] = u * self._k if self.torque else u
+        return self._command
 
 
 class MotionAxis:

@@ -5,10 +5,18 @@ A deadline is *missed* when its tick could not start before the next deadline ha
 instead of running a burst of catch-up ticks (a burst would send the axis a train of stale
 commands). Every skipped deadline counts as a miss. Lateness and execution time of every tick go
 into fixed histograms (no allocation per tick); percentiles are computed on demand.
+
+Decisions taken here:
+
+* The histogram's bins are an ``array('q')``, not a numpy array: a tick adds to two histograms, and
+  ``numpy_array[i] += 1`` goes through numpy's scalar machinery (~0.3 µs each, measured in issue 18's
+  prototype) where an ``array`` item is a plain C long. The percentiles still use numpy, on a
+  zero-copy view of the same buffer, so the figures are those of the numpy histogram bin for bin.
 """
 from __future__ import annotations
 
 import time
+from array import array
 from typing import Protocol
 
 import numpy as np
@@ -30,11 +38,12 @@ class TickHistogram:
     """Fixed-bin histogram of per-tick durations in µs, with exact max and count."""
 
     def __init__(self) -> None:
-        self.counts = np.zeros(HIST_BINS, dtype=np.int64)
+        self.counts = array("q", bytes(8 * HIST_BINS))  # int64 bins, zeroed
         self.n = 0
         self.max_us = 0.0
 
     def add(self, value_us: float) -> None:
+        """Count one value, µs (below 0 in the first bin, past the range in the last)."""
         i = int(value_us / HIST_BIN_US)
         if i >= HIST_BINS:
             i = HIST_BINS - 1
@@ -55,7 +64,7 @@ class TickHistogram:
         # one cumulative sum, over the bins in use only: this runs inside a tick once a second,
         # and a cumsum over all 20 000 bins per quantile cost ~0.3 ms there
         top = min(int(self.max_us / HIST_BIN_US), HIST_BINS - 1) + 1
-        c = np.cumsum(self.counts[:top])
+        c = np.cumsum(np.frombuffer(self.counts, dtype=np.int64, count=top))
         out = []
         for q in qs:
             i = int(np.searchsorted(c, q * self.n, side="left"))

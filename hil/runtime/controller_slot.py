@@ -45,7 +45,8 @@ class ControllerSlot:
 
     def step(self, t: float, f: float, x: float, fd: float, xd: float) -> Command:
         """One step of the controller in force (raises what it raises)."""
-        return self.ctrl.step(self.observation(self.ctrl, t, f, x, fd, xd))
+        ctrl = self.ctrl  # ``observation``'s rule, inline: this runs every tick
+        return ctrl.step(Observation(t, self._cond.with_gravity(f) if ctrl.force_input == "raw" else f, x, fd, xd))
 
     def reset(self, t: float, f: float, x: float, fd: float, xd: float) -> None:
         """Restart the controller in force from this observation (raises what it raises)."""

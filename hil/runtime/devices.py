@@ -4,6 +4,13 @@ part, and the class its faults belong to (``hil.runtime.fault_policy``).
 A device that raises, or reports a problem, is given up here and its fault handed to the loop;
 it is never read or written again in this run (a drive that left OPERATION ENABLED takes no more
 commands: sending it more could re-enable it, CiA 402 transition 16).
+
+Decisions taken here:
+
+* Each device's ``read`` and ``write`` are bound once, when the rig's devices are handed over, not
+  looked up on every tick (issue 18: at 10 kHz the lookups were a measurable part of the tick). A
+  wrapper a benchmark puts on a device class before the run (``hil perf lockstep``) is what gets
+  bound, so it still sees every call.
 """
 from __future__ import annotations
 
@@ -37,32 +44,36 @@ class RigDevices:
         self.fault_class = {n: "ft" if not d.command_interfaces else "axis" for n, d in self.by_name.items()}
         self.ok = dict.fromkeys(self.by_name, True)
         self.readings: dict[str, Any] = {}
+        # (name, bound read, the error class of its problems), in the rig's order
+        self._reads = tuple((n, d.read, "DriveStateError" if d.command_interfaces else "DeviceStateError")
+                            for n, d in self.by_name.items())
+        self._writes = {n: d.write for n, d in self.by_name.items()}
 
     def read(self, t: float) -> None:
         """Every device that still takes part is read; any exception ends in a fault, never in a dead loop."""
-        readings = self.readings
-        for name, dev in self.by_name.items():
-            if not self.ok[name]:
+        readings, ok = self.readings, self.ok
+        for name, read, problem_class in self._reads:
+            if not ok[name]:
                 readings.pop(name, None)
                 continue
             try:
-                r = dev.read(t)
+                r = read(t)
             except Exception as err:  # noqa: BLE001
-                self.ok[name] = False
+                ok[name] = False
                 readings.pop(name, None)
                 self._on_fault(t, err, name, None)
                 continue
             readings[name] = r
             if r.problem is not None:
-                self.ok[name] = r.obeys
-                self._on_fault(t, r.problem, name, "DriveStateError" if dev.command_interfaces else "DeviceStateError")
+                ok[name] = r.obeys
+                self._on_fault(t, r.problem, name, problem_class)
 
     def write(self, t: float, name: str, values: dict[str, float]) -> bool:
         """Send ``values`` to device ``name`` if it still takes part; True if it took them."""
         if not self.ok[name]:
             return False
         try:
-            self.by_name[name].write(values)
+            self._writes[name](values)
         except Exception as err:  # noqa: BLE001
             self.ok[name] = False
             self._on_fault(t, err, name, None)

@@ -13,13 +13,23 @@ its transmission); where the runtime itself moves the axis (the hold in init, th
 safe stop or a fault), a torque axis is moved by the runtime's position hold (``hil.runtime.axes``).
 Motion axes follow the task's path and hold still once the run stops or faults.
 
-A mode changes for a reason (contact, a stop, a fault, a reset) in ``hil.runtime.loop_faults``, a
+A mode changes for a reason (contact, a stop, a fault, a reset, the tare's end, a lift) in ``hil.runtime.loop_faults``, a
 base class of the loop. A controller is given the force it declares (``Controller.force_input``), in one place
 (``hil.runtime.controller_slot``); the devices are read and written, and given up when they fail,
 by ``hil.runtime.devices``; a simulated world's hooks are ``hil.runtime.world_link``.
 
 The tick never blocks on the network or the disk: samples go into a shared-memory ring and
 messages (stats, events) into another; a sidecar drains both.
+
+Decisions taken here:
+
+* One tick, made lean (issue 18: seed 003's 10 kHz tick was ~90 % interpreter overhead): what every
+  tick would look up (the clock's and the parts' bound methods, the axis's device names, whether the
+  axis takes forces) is resolved once, in ``_bind`` at construction, and a phase that cannot apply to
+  this rig is skipped by a flag resolved there (the motion axes' read and write on a rig without
+  any, the true force on hardware, the lockstep step in real time). What may change during a run
+  (the mode, a held fault, a device given up, the controller switched to) is still read every
+  tick, and the supervisor judges the measured state on every tick, in every mode.
 """
 from __future__ import annotations
 
@@ -131,6 +141,20 @@ class ControlLoop(FaultHandling):
         self._stop_ramp_s = cfg.task.ramp_s
         # scripted: commands to apply at given loop times (a rerun repeats the commands its recording received)
         self.commands = None if commands is None and not scripted else LoopCommands(self, commands, replies, scripted)
+        self._bind()
+
+    def _bind(self) -> None:
+        """Resolve once what every tick uses and cannot change during a run (see "Decisions taken here")."""
+        clock, ax, world = self.clock, self.axis, self.world
+        self._wait, self._now, self._tick_done = clock.wait, clock.now_s, clock.tick_done
+        self._read_devices, self._write_device, self._readings = self.devices.read, self.devices.write, self.devices.readings
+        self._sensor, self._position_device, self._command_device = ax.sensor, ax.position_device, ax.device
+        self._torque = ax.kind == "force"
+        self._measure, self._axis_values, self._cond_force = ax.measure, ax.values, self.cond.force
+        self._push_row, self._stats_due = self.row.push, self.stats.due
+        self._f_true = world.f_true_N if world.simulated else None  # None: recorded as NaN, as the link would
+        self._after_tick = world.after_tick if world.steps else None
+        self._measured_fault = self.supervisor.measured_fault
 
     @staticmethod
     def fields_for(cfg: RigConfig, controller: Controller) -> tuple[str, ...]:
@@ -213,20 +237,20 @@ class ControlLoop(FaultHandling):
         return LoopResult(self.clock.ticks, self.clock.misses, MODE_NAMES[self.mode], self.fault, self.samples.dropped)
 
     def tick(self) -> None:
+        """One period: wait, read, condition, the requests, step, supervise, write, publish."""
         try:
-            lateness_s = self.clock.wait()
+            lateness_s = self._wait()
         except Exception as err:  # noqa: BLE001 - a device clock's timeout is a fault, never out of the loop
             lateness_s = 0.0
-            self._enter_fault(self.clock.now_s(), err, self.cfg.clock if self.cfg.clock in self._ok else "clock")
-        t = self.clock.now_s()
+            self._enter_fault(self._now(), err, self.cfg.clock if self.cfg.clock in self._ok else "clock")
+        t = self._now()
         valid, x = self._read(t)
         valid, f = self._condition(valid)
         if self._first:
             self._first = False
             self._start_checks(t, x)
         self._requests(t, f, x, valid)
-        u = self._step(t, f, x)
-        u = self._supervise(t, f, x, valid, u)
+        u = self._supervise(t, f, x, valid, self._step(t, f, x))
         self._write(t, u)
         self._publish(t, f, x, valid, lateness_s)
 
@@ -237,18 +261,17 @@ class ControlLoop(FaultHandling):
         Returns:
             The ``valid`` bits of the axis and the motion axes, and the force axis's position, m.
         """
-        self.devices.read(t)
-        valid = 0
-        ax = self.axis
-        pos = self.devices.readings.get(ax.position_device)
-        x = NAN  # a lost axis reads as NaN, never as its last command
-        if pos is not None:
-            x = pos.values["position"]
-            if pos.fresh:  # the device's freshness only: a repeated last value is not valid (issue 17, Medium 8)
-                valid |= VALID_AXIS
-            ax.measure(x, pos.values.get("velocity", NAN))
+        self._read_devices(t)
+        pos = self._readings.get(self._position_device)
+        if pos is None:
+            x, valid = NAN, 0  # a lost axis reads as NaN, never as its last command
+            self._measure(NAN, NAN)
         else:
-            ax.measure(NAN, NAN)
+            values = pos.values
+            x = values["position"]
+            # the device's freshness only: a repeated last value is not valid (issue 17, Medium 8)
+            valid = VALID_AXIS if pos.fresh else 0
+            self._measure(x, values.get("velocity", NAN))
         if self.motion and self.devices.read_motion(self.motion):
             valid |= VALID_MOTION
         return valid, x
@@ -260,12 +283,11 @@ class ControlLoop(FaultHandling):
         Returns:
             ``valid`` with the sensor's bit, and the force.
         """
-        sensor = self.axis.sensor
-        sr = self.devices.readings.get(sensor)
+        sr = self._readings.get(self._sensor)
         if sr is not None and sr.fresh:  # a tick without a new sample keeps the last force
-            self._f = self.cond.force(sr.values, True)
+            self._f = self._cond_force(sr.values, True)
             valid |= VALID_FT
-        elif not self._ok[sensor]:
+        elif not self._ok[self._sensor]:
             self._f = NAN  # a dead sensor reads as NaN, never as its last value
         return valid, self._f
 
@@ -299,7 +321,7 @@ class ControlLoop(FaultHandling):
             fd = self.force.update(t)
             try:
                 cmd = self.slot.step(t, f, x, fd, self.position.home_m)
-                if self.axis.kind == "force":
+                if self._torque:
                     self.position.follow(x)  # a bumpless start point for a hold or a retract
                     self.axis.release_hold()
                     return cmd.force_cmd_N if cmd.force_cmd_N is not None else NAN
@@ -313,24 +335,6 @@ class ControlLoop(FaultHandling):
             self.position.lift_step()
         return self._runtime_hold(x)
 
-    def _lift_requests(self, t: float, f: float, x: float) -> None:
-        """``task.lifts``: lift at a span's start (controller paused), approach again at its end."""
-        task_t = t - self.force.task_t0_s
-        up, down = self._lifts[0]
-        if self.mode != LIFT and task_t >= up - 1e-9:
-            # from the last command (a position axis) or the axis itself (a torque axis's hold), back lift_m
-            self.position.start_lift(x, self.cfg.task.lift_m, self.axis.kind == "force")
-            self.force.zero()
-            self._set_mode(t, LIFT, f"task.lifts: up at {up:g} s")
-        elif self.mode == LIFT and task_t >= down - 1e-9:
-            self._lifts.pop(0)
-            try:
-                self.slot.reset(t, f, x, 0.0, x)
-            except Exception as err:  # noqa: BLE001 - a controller that cannot restart is a fault like any other
-                self._controller_fault(t, err)
-                return
-            self._set_mode(t, APPROACH, f"task.lifts: down at {down:g} s")
-
     def _runtime_move(self, t: float, x: float) -> float:
         """The retract's next position target, as a command for this axis."""
         done = self.position.retract(x)
@@ -342,14 +346,14 @@ class ControlLoop(FaultHandling):
 
     def _runtime_hold(self, x: float) -> float:
         """Hold the position command: the position itself, or the force of the runtime's position hold."""
-        if self.axis.kind == "force":
+        if self._torque:
             return self.axis.hold_force(self.position.x_cmd_m, x)
         return self.position.x_cmd_m
 
     # -- supervise: what is measured, in every mode --------------------------------------------
     def _supervise(self, t: float, f: float, x: float, valid: int, u: float) -> float:
         sup = self.supervisor
-        sensor_ok = self._ok[self.axis.sensor]
+        sensor_ok = self._ok[self._sensor]
         x_valid = bool(valid & VALID_AXIS)
         if self.faults.latched:
             # a held fault must not hold into a new danger: any further limit releases it to the retract
@@ -362,12 +366,13 @@ class ControlLoop(FaultHandling):
             if not self.faults.hold and sensor_ok and (reason := self.escalation.check(f)) is not None:
                 self.event(t, "escalated", reason=reason, action=self.faults.escalate(self.devices.quick_stop))
         else:
-            reason = sup.measured_fault(f, sensor_ok, x, x_valid, self.axis.v if self.axis.kind == "force" else None,
-                                        self.clock.last_gap_s, self.clock.last_lost)
+            clock = self.clock
+            reason = self._measured_fault(f, sensor_ok, x, x_valid, self.axis.v if self._torque else None,
+                                          clock.last_gap_s, clock.last_lost)
             if reason is not None:
                 self._enter_fault(t, reason)
                 u = self._runtime_move(t, x)
-        if self.axis.kind == "force":
+        if self._torque:
             return sup.limit_force(u, self._f_cmd)
         # a start refused before any motion holds where it is: not even the workspace clamp moves it
         x_cmd = self.position.x_cmd_m
@@ -375,34 +380,35 @@ class ControlLoop(FaultHandling):
 
     # -- write --------------------------------------------------------------------------------
     def _write(self, t: float, u: float) -> None:
-        ax = self.axis
-        if self.devices.write(t, ax.device, ax.values(u)):
-            if ax.kind == "force":
+        if self._write_device(t, self._command_device, self._axis_values(u)):
+            if self._torque:
                 self._f_cmd = u
             else:
                 self.position.sent(u)
-        moving = self.mode in (INIT, APPROACH, CONTACT, LIFT) and not self.faults.hold
-        self.devices.write_motion(t, self.motion, self.force.task_time_s(t) if moving else None,
-                                  self.supervisor.max_step_m)
+        if self.motion:
+            moving = self.mode in (INIT, APPROACH, CONTACT, LIFT) and not self.faults.hold
+            self.devices.write_motion(t, self.motion, self.force.task_time_s(t) if moving else None,
+                                      self.supervisor.max_step_m)
         if self.mode == RETRACT and (reason := self.faults.stop_overdue(t)) is not None:
             self.event(t, "fault", reason=reason, device="safety", error="timeout")
             self._set_mode(t, STOPPED, "stop timeout")
 
     # -- publish ------------------------------------------------------------------------------
     def _publish(self, t: float, f: float, x: float, valid: int, lateness_s: float) -> None:
-        sup = self.supervisor
+        f_true = NAN if self._f_true is None else self._f_true(t)
         base = [t, float(self.clock.ticks), f, self.force.fd_N, x, self.position.x_cmd_m, float(self.mode),
-                float(self.contact.in_contact), self.world.f_true_N(t), lateness_s * 1e6, float(valid)]
-        self.row.push(base, self._f_cmd, self._signals_or_nan(t) if self._n_signals else ())
-        if self.stats.due(t):
+                float(self.contact.in_contact), f_true, lateness_s * 1e6, float(valid)]
+        self._push_row(base, self._f_cmd, self._signals_or_nan(t) if self._n_signals else ())
+        if self._stats_due(t):
             self._publish_stats(t)
             if self.health is not None and (reason := self.health()) is not None:
                 self._enter_fault(t, reason, "sidecar")
             missed, slots = self.stats.missed(self.clock)
-            if self.mode != FAULT and (reason := sup.miss_rate_fault(missed, slots)) is not None:
+            if self.mode != FAULT and (reason := self.supervisor.miss_rate_fault(missed, slots)) is not None:
                 self._enter_fault(t, reason)
-        self.clock.tick_done()
-        self.world.after_tick(t, t + self.clock.period_s)
+        self._tick_done()
+        if self._after_tick is not None:
+            self._after_tick(t, t + self.clock.period_s)
 
     def _start_checks(self, t: float, x: float) -> None:
         """First tick: hold where the axis is, and refuse an axis outside its workspace."""
@@ -411,28 +417,6 @@ class ControlLoop(FaultHandling):
             reason = self.supervisor.start_position_fault(x)
             if reason is not None:
                 self._enter_fault(t, reason, "safety", "limit", retract=False)
-
-    def _finish_tare(self, t: float, f: float, x: float) -> None:
-        """The sensor is zeroed: refuse a tare that would hide a contact or a moving signal."""
-        fa = self.cfg.force_axis
-        refusal = self.cond.tare_refusal() or self.tares.result_refusal(self.cond.offset_N)
-        if refusal is not None and not self.tares.count:  # nothing zeroed the sensor: the start is refused
-            self._enter_fault(t, refusal, self.axis.sensor, "limit", retract=False)
-            return
-        if fa.tare:
-            found_N = self.cond.offset_N
-            if refusal is not None:
-                self.cond.revert()  # a later tare refused: the run goes on with the offset it had
-            else:
-                self.tares.accepted(found_N)
-            self.event(t, "tare", accepted=refusal is None, offset_N=found_N, in_use_N=self.cond.offset_N,
-                       spread_N=self.cond.spread_N, reason=refusal or "", count=self.tares.count)
-        self._set_mode(t, APPROACH, "sensor zeroed" if fa.tare else "no tare (raw wrench)")
-        self.force.start(t)
-        try:
-            self.slot.reset(t, f, x, 0.0, x)
-        except Exception as err:  # noqa: BLE001 - a controller bug is a fault like any other
-            self._controller_fault(t, err)
 
     def _signals_or_nan(self, t: float) -> Sequence[float]:
         try:

@@ -108,7 +108,8 @@ class LoopCommands:
         while self._scripted and self._scripted[0][0] <= t + 1e-9:
             _t, verb, args = self._scripted.pop(0)
             self.apply(t, f, x, verb, list(args), by="replay")
-        if self.pending():
+        requests = self.requests  # ``pending()``, inline: this runs every tick
+        if requests is not None and requests.pending:
             self.handle(t, f, x)
 
     def pending(self) -> int:

@@ -1,7 +1,8 @@
 """The loop's contact changes, its safe stop and its faults: a part of ``hil.runtime.loop.ControlLoop``.
 
 ``FaultHandling`` is a base class of ``ControlLoop`` holding the methods that change the run's
-mode for a reason (contact made or lost, a stop, a fault, a reset of a held fault); the tick's
+mode for a reason (contact made or lost, a stop, a fault, a reset of a held fault, the tare's end,
+a lift of ``task.lifts``); the tick's
 phases stay in ``hil.runtime.loop``. It keeps no state of its own: what it uses is the loop's,
 declared below for the type checker.
 
@@ -29,9 +30,10 @@ from hil.runtime.modes import MODE_NAMES, Mode, check_transition
 from hil.runtime.position import PositionCommand
 from hil.runtime.safety import Supervisor
 from hil.runtime.sample_row import Messages
+from hil.runtime.tare_guard import TareGuard
 
-INIT, APPROACH, CONTACT, RETRACT, STOPPED, FAULT = (Mode.INIT, Mode.APPROACH, Mode.CONTACT, Mode.RETRACT, Mode.STOPPED,
-                                                   Mode.FAULT)
+INIT, APPROACH, CONTACT, RETRACT, STOPPED, FAULT, LIFT = (Mode.INIT, Mode.APPROACH, Mode.CONTACT, Mode.RETRACT,
+                                                         Mode.STOPPED, Mode.FAULT, Mode.LIFT)
 
 
 class FaultHandling:
@@ -50,6 +52,8 @@ class FaultHandling:
     supervisor: Supervisor
     escalation: ForceEscalation
     messages: Messages
+    tares: TareGuard
+    _lifts: list[tuple[float, float]]
     context: Callable[[], str] | None
     on_mode: Callable[[str, str], None] | None
     _f: float
@@ -159,3 +163,43 @@ class FaultHandling:
             except Exception:  # noqa: BLE001 - reporting a mode must never break the tick
                 pass
 
+    # -- the task's own mode changes: the tare's end, the lifts -----------------------------------
+    def _lift_requests(self, t: float, f: float, x: float) -> None:
+        """``task.lifts``: lift at a span's start (controller paused), approach again at its end."""
+        task_t = t - self.force.task_t0_s
+        up, down = self._lifts[0]
+        if self.mode != LIFT and task_t >= up - 1e-9:
+            # from the last command (a position axis) or the axis itself (a torque axis's hold), back lift_m
+            self.position.start_lift(x, self.cfg.task.lift_m, self.axis.kind == "force")
+            self.force.zero()
+            self._set_mode(t, LIFT, f"task.lifts: up at {up:g} s")
+        elif self.mode == LIFT and task_t >= down - 1e-9:
+            self._lifts.pop(0)
+            try:
+                self.slot.reset(t, f, x, 0.0, x)
+            except Exception as err:  # noqa: BLE001 - a controller that cannot restart is a fault like any other
+                self._controller_fault(t, err)
+                return
+            self._set_mode(t, APPROACH, f"task.lifts: down at {down:g} s")
+
+    def _finish_tare(self, t: float, f: float, x: float) -> None:
+        """The sensor is zeroed: refuse a tare that would hide a contact or a moving signal."""
+        fa = self.cfg.force_axis
+        refusal = self.cond.tare_refusal() or self.tares.result_refusal(self.cond.offset_N)
+        if refusal is not None and not self.tares.count:  # nothing zeroed the sensor: the start is refused
+            self._enter_fault(t, refusal, self.axis.sensor, "limit", retract=False)
+            return
+        if fa.tare:
+            found_N = self.cond.offset_N
+            if refusal is not None:
+                self.cond.revert()  # a later tare refused: the run goes on with the offset it had
+            else:
+                self.tares.accepted(found_N)
+            self.event(t, "tare", accepted=refusal is None, offset_N=found_N, in_use_N=self.cond.offset_N,
+                       spread_N=self.cond.spread_N, reason=refusal or "", count=self.tares.count)
+        self._set_mode(t, APPROACH, "sensor zeroed" if fa.tare else "no tare (raw wrench)")
+        self.force.start(t)
+        try:
+            self.slot.reset(t, f, x, 0.0, x)
+        except Exception as err:  # noqa: BLE001 - a controller bug is a fault like any other
+            self._controller_fault(t, err)

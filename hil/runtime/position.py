@@ -3,13 +3,17 @@
 ``x_cmd_m`` is the position commanded or held: on a position axis the command last sent, on a
 torque axis the target of the runtime's position hold (``hil.runtime.axes``), or its measured
 position while the controller drives it (a bumpless start point for a hold or a retract). It is
-written in one place (``_set``), through the named moves below.
+written in one place (``_set``), through the named moves below; others only read it.
 
 The retract goes back to where the run started or ``safety.retract_m`` off the first contact,
 whichever is further out, never beyond ``safety.x_min_m``, at ``safety.retract_speed_m_per_s``;
 a lift (``task.lifts``) goes ``task.lift_m`` back from where it was, at the same speed.
 
 Decisions taken here:
+
+* ``x_cmd_m`` is a plain attribute, not a property (issue 18, the lean 10 kHz tick): the tick reads it
+  three times, and a property is a call each time. Assigning it from outside is a bug; ``_set`` is
+  the one writer.
 
 * The retract starts from the measured position, not from the last command (issue 17, High 3): a
   position axis in contact lags its command (seed 001: 0.47 mm), so stepping back from the command
@@ -40,6 +44,7 @@ class PositionCommand:
         period_s: the loop's period, s.
 
     Attributes:
+        x_cmd_m: the position commanded or held, m (NaN before the axis reported one); read only.
         home_m: where the axis stood at the first tick (NaN if it reported no position), m.
         contact_m: where the first contact was made (NaN before it), m.
         lift_target_m: the present lift's target, m.
@@ -49,19 +54,14 @@ class PositionCommand:
         self.safety = safety
         self.step_m = safety.retract_speed_m_per_s * period_s  # a runtime move per tick, m
         self.max_jump_m = max_jump_m if max_jump_m is not None else math.inf  # the drive's largest step, m
-        self._x_m = NAN
+        self.x_cmd_m = NAN  # the position commanded or held, m (NaN before the axis reported one); see ``_set``
         self.home_m = NAN
         self.contact_m = NAN
         self.lift_target_m = NAN
         self._retract_target_m = NAN
 
-    @property
-    def x_cmd_m(self) -> float:
-        """The position commanded or held, m (NaN before the axis reported one)."""
-        return self._x_m
-
     def _set(self, x_m: float) -> None:
-        self._x_m = x_m
+        self.x_cmd_m = x_m
 
     # -- what the loop tells it ------------------------------------------------------------------
     def start_at(self, x_m: float) -> None:
@@ -102,7 +102,7 @@ class PositionCommand:
             None while moving; ``"arrived"`` once the command and the axis (``x_m``) are there;
             ``"nothing"`` when there is nothing to retract (the axis never reported a position).
         """
-        cur, step = self._x_m, self.step_m
+        cur, step = self.x_cmd_m, self.step_m
         if cur == cur and x_m == x_m and x_m < cur:
             cur = max(x_m, cur - max(self.max_jump_m - step, 0.0))  # a command leading the axis would press on
         target = self.retract_target_m(cur)
@@ -117,14 +117,14 @@ class PositionCommand:
     def start_lift(self, x_m: float, lift_m: float, torque_axis: bool) -> None:
         """A lift starts: its target is ``lift_m`` back from the last command (a position axis) or
         from the axis itself (a torque axis, whose hold then starts there)."""
-        start = self._x_m if not torque_axis and self._x_m == self._x_m else x_m
+        start = self.x_cmd_m if not torque_axis and self.x_cmd_m == self.x_cmd_m else x_m
         if torque_axis:
             self._set(x_m)
         self.lift_target_m = max(start - lift_m, self.safety.x_min_m)
 
     def lift_step(self) -> None:
         """One tick of a lift: the command moves one step towards the lift's target."""
-        cur, tgt = self._x_m, self.lift_target_m
+        cur, tgt = self.x_cmd_m, self.lift_target_m
         if cur == cur and tgt == tgt:
             step = self.step_m
             self._set(max(tgt, cur - step) if cur > tgt else min(tgt, cur + step))

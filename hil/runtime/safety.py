@@ -15,6 +15,9 @@ Decisions taken here:
   outside it is for a person to choose (jog), not the runtime.
 * Measured positions are checked against the workspace widened by ``position_tolerance_m``
   (a following axis lags its command, and a contact can push it back a little).
+* ``measured_fault``, run every tick, compares against limits taken from the config once and builds
+  a reason only when one is broken (issue 18, the lean 10 kHz tick): the same checks, in the same
+  order and with the same NaN handling (a NaN force, position or gap trips), as the single checks.
 """
 from __future__ import annotations
 
@@ -32,6 +35,9 @@ class Supervisor:
         self.clamped_ticks = 0
         self._x_lo = cfg.x_min_m - cfg.position_tolerance_m
         self._x_hi = cfg.x_max_m + cfg.position_tolerance_m
+        self._x_min, self._x_max = cfg.x_min_m, cfg.x_max_m
+        self._max_force_N = cfg.max_force_N
+        self._max_stall_s = cfg.max_stall_s
 
     def limit(self, x_cmd_m: float, x_prev_cmd_m: float) -> float:
         """The allowed command: toward ``x_cmd_m`` clamped to [x_min_m, x_max_m], moving at most
@@ -39,15 +45,15 @@ class Supervisor:
         x = x_cmd_m
         if x != x:  # NaN from a controller must never reach the drive
             x = x_prev_cmd_m
-        if x > self.cfg.x_max_m:
-            x = self.cfg.x_max_m
-        elif x < self.cfg.x_min_m:
-            x = self.cfg.x_min_m
-        step = x - x_prev_cmd_m
-        if step > self.max_step_m:
-            x = x_prev_cmd_m + self.max_step_m
-        elif step < -self.max_step_m:
-            x = x_prev_cmd_m - self.max_step_m
+        if x > self._x_max:
+            x = self._x_max
+        elif x < self._x_min:
+            x = self._x_min
+        step, max_step = x - x_prev_cmd_m, self.max_step_m
+        if step > max_step:
+            x = x_prev_cmd_m + max_step
+        elif step < -max_step:
+            x = x_prev_cmd_m - max_step
         if x != x_cmd_m:
             self.clamped_ticks += 1
         return x
@@ -137,11 +143,12 @@ class Supervisor:
         """The first limit the measurements break, in this order: the force (if the sensor lives),
         the measured position (if valid), the speed (``v_m_per_s``, a torque axis only, else None),
         the stall of the loop itself (the last gap between ticks and the deadlines it lost)."""
-        reason = self.force_fault(f_N) if sensor_ok else None
-        if reason is None and x_valid:
-            reason = self.position_fault(x_m)
-        if reason is None and v_m_per_s is not None:
-            reason = self.speed_fault(v_m_per_s)
-        if reason is None:
-            reason = self.stall_fault(gap_s, lost)
-        return reason
+        if sensor_ok and not abs(f_N) <= self._max_force_N:  # NaN fails the comparison: it trips
+            return self.force_fault(f_N)
+        if x_valid and not self._x_lo <= x_m <= self._x_hi:
+            return self.position_fault(x_m)
+        if v_m_per_s is not None and (reason := self.speed_fault(v_m_per_s)) is not None:
+            return reason
+        if not gap_s <= self._max_stall_s:
+            return self.stall_fault(gap_s, lost)
+        return None

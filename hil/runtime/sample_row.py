@@ -36,6 +36,7 @@ class SampleRow:
         self.samples = samples
         self._torque = force_command_kind == "force"
         self._motion = tuple(motion)
+        self._push = samples.push  # bound once: this runs every tick
 
     def push(self, base: list[float], f_cmd_N: float, signals: Sequence[float]) -> None:
         """Push one row.
@@ -51,7 +52,7 @@ class SampleRow:
             base.extend((m.x_m, m.cmd_m))
         if signals:
             base.extend(signals)
-        self.samples.push(base)
+        self._push(base)
 
 
 class Messages:

@@ -32,6 +32,16 @@ class WorldLink:
         self._on_fault = on_fault
         self.ok = True
 
+    @property
+    def simulated(self) -> bool:
+        """There is a true contact force to record (a simulated world)."""
+        return self._f_true is not None
+
+    @property
+    def steps(self) -> bool:
+        """There is a world to step after each tick (lockstep)."""
+        return self._after_tick is not None
+
     def f_true_N(self, t: float) -> float:
         """The true contact force, N, or NaN (no world, or it broke)."""
         if self._f_true is None or not self.ok:
