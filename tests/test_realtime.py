@@ -120,6 +120,11 @@ def test_realtime_run_publishes_over_zenoh_and_a_stop_signal_is_a_safe_stop(tmp_
         _, err = proc.communicate(timeout=60.0)
         lines.append(err)
         assert proc.returncode == 0, "".join(lines)
+        said = "".join(lines)
+        # the start-up report reads the kernel's RT throttle; the world says its own FIFO setup (issue 18)
+        assert "rt_throttle " in said and "hil-world: real-time: " in said, said
+        one_core = len(os.sched_getaffinity(0)) < 2  # nothing pinned, no poller
+        assert one_core or "idle_poll off" in said or "backs off while the other cores are over" in said, said
         stop.set()
         kind, report = q.get(timeout=30.0)
         while kind != "report":

@@ -62,6 +62,17 @@ def test_a_failed_start_leaves_no_recording(tmp_path: Path, monkeypatch) -> None
     assert "did not start" in out.getvalue() and "recorded nothing" in out.getvalue()
 
 
+def _limit_leaving(spare: int) -> int:
+    """The RLIMIT_NOFILE that leaves exactly ``spare`` free descriptor numbers: counted from the open
+    ones, not their number, since an earlier test's closed descriptors leave holes below the highest."""
+    held = {int(fd) for fd in os.listdir("/proc/self/fd")}
+    limit = free = 0
+    while free < spare or limit in held:
+        free += limit not in held
+        limit += 1
+    return limit
+
+
 def test_a_world_that_cannot_be_started_is_a_transport_error_not_an_assertion() -> None:
     """Out of file descriptors right at the world's start (its pipes): before, the rig's cleanup
     joined a process that never started and raised AssertionError over the real error."""
@@ -75,7 +86,7 @@ def test_a_world_that_cannot_be_started_is_a_transport_error_not_an_assertion() 
     seen: list[str] = []
     try:
         for spare in range(1, 16):  # fds left: too few to open the rig's pipes ... enough to start
-            resource.setrlimit(resource.RLIMIT_NOFILE, (len(os.listdir("/proc/self/fd")) + spare, hard))
+            resource.setrlimit(resource.RLIMIT_NOFILE, (_limit_leaving(spare), hard))
             try:
                 rig = Rig(cfg, lockstep=False)
             except TransportError as err:

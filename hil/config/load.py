@@ -136,6 +136,8 @@ def parse_config(data: Mapping[str, Any], path: str = "<config>") -> RigConfig:
     rate_hz = rig.number("rate_hz", 500.0, *RATE_RANGE_HZ)
     spin_fraction = rig.number("spin_fraction", 0.5, 0.0, 0.9)
     clock = rig.string("clock", "realtime")
+    # the loop's core in real time; unset: the last free one (hil.system.cores says why a held one is refused)
+    cpu = rig.integer("cpu", None, 0, 4095) if "cpu" in rig.data else None
     rig.done()
     period_s = 1.0 / rate_hz
 
@@ -181,7 +183,7 @@ def parse_config(data: Mapping[str, Any], path: str = "<config>") -> RigConfig:
     top.done()
     cfg = RigConfig(path=path, name=name, rate_hz=rate_hz, devices=devices, force_axis=force, motion_axes=motion,
                     controller=chosen.name, controllers=choices, task=task, safety=safety, telemetry=telemetry,
-                    scenario=scenario, record_dir=record_dir, spin_fraction=spin_fraction, clock=clock, bench=bench)
+                    scenario=scenario, record_dir=record_dir, spin_fraction=spin_fraction, clock=clock, bench=bench, cpu=cpu)
     _check_clock(cfg)
     _check_sensor_range(cfg)
     if scenario:

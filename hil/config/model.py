@@ -315,6 +315,8 @@ class RigConfig:
     #: what paces the loop in real time: "realtime" (the host's clock) or a device whose hardware
     #: clock does (a DAQ's sample clock: ``Device.sample_clock_waiter``)
     clock: str = "realtime"
+    #: ``rig.cpu``: the control loop's core in real time; None: the last core no other run holds
+    cpu: int | None = None
     #: the rig file's TOML text and the ``--set`` overrides applied to it (what a rerun needs)
     source: str = ""
     overrides: tuple[str, ...] = ()

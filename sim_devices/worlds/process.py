@@ -11,15 +11,29 @@ Decisions taken here:
   child at the parent's exit and then joins it, which a deaf world would hang. A SIGTERM from
   anyone else (the whole group's) is dropped. Checked once per device step: one syscall, 2.4 µs
   measured (0.24 % of a core at the 1 kHz device step).
+* The world runs at SCHED_FIFO one step below the control loop (``WORLD_RT_PRIORITY`` = 39, the
+  loop's is 40 in ``hil.system.rt``): it plays the hardware, whose timing does not wait for
+  ordinary processes (a CPU hog beside it, the sidecar's MCAP flushes), yet the loop preempts it
+  wherever they meet. Attempted and reported (one ``hil-world: real-time:`` line on stderr,
+  the daemon's journal), never required, as the loop's own setup is. It is set in the world's
+  own process before the twins start, so any thread a twin starts inherits it.
+* Its core: ``HIL_WORLD_CPU`` in its environment when set (the runtime sets it to a core of the
+  world's own where there is one: ``hil.system.cores``), else the ``cpu`` it is given.
 """
 from __future__ import annotations
 
 import os
+import sys
 import time
 from multiprocessing.connection import Connection
 from typing import Any
 
 from sim_devices.worlds.registry import make_world
+
+#: SCHED_FIFO priority of the world process: one below the control loop's (hil.system.rt.RT_PRIORITY)
+WORLD_RT_PRIORITY = 39
+#: the world's core, when the runtime gives it one of its own (hil.system.cores)
+WORLD_CPU_ENV = "HIL_WORLD_CPU"
 
 #: slots of the world process's status array (a shared ``RawArray('d')`` the runtime reads)
 STATUS_MAX_LAG_S, STATUS_RESYNCS, STATUS_FAULTS_FIRED, STATUS_T_S, STATUS_SIZE = 0, 1, 2, 3, 4
@@ -50,15 +64,36 @@ def _term_from(parent: int) -> bool:
     return False
 
 
+def _realtime(cpu: int | None) -> dict[str, str]:
+    """Pin the world (``HIL_WORLD_CPU`` over ``cpu``) and raise it to SCHED_FIFO; what was granted, by name."""
+    report: dict[str, str] = {}
+    env = os.environ.get(WORLD_CPU_ENV, "").strip()
+    if env.isdigit():
+        cpu = int(env)
+    if cpu is not None:
+        try:
+            os.sched_setaffinity(0, {cpu})
+            report["affinity"] = f"ok (cpu {cpu})"
+        except OSError as err:
+            report["affinity"] = f"refused: {err.strerror or err}"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(WORLD_RT_PRIORITY))
+        report["sched_fifo"] = f"ok (priority {WORLD_RT_PRIORITY})"
+    except (OSError, AttributeError) as err:
+        report["sched_fifo"] = f"refused: {getattr(err, 'strerror', None) or err}"
+    return report
+
+
 def run_world_process(
     scenario: Any, conn: Connection, stop: Connection, cpu: int | None = None,
     pacing: str = "sleep", status: Any = None,
 ) -> None:
     """Process main for real-time simulation: the world paced by the wall clock, step by step.
 
-    Sends ``{"endpoints": {device: spec}}`` through ``conn`` once the twins are up (each spec for
-    ``sim_devices.twins.base.open_endpoint``), then runs until something arrives on ``stop`` (the read
-    end of a pipe), the pipe's other end is closed, or the parent dies. A pipe, not a
+    Sends ``{"endpoints": {device: spec}, "realtime": {measure: outcome}}`` through ``conn`` once
+    the twins are up (each spec for ``sim_devices.twins.base.open_endpoint``; the outcomes of the
+    world's own FIFO and pinning, as its stderr line says them), then runs until something arrives
+    on ``stop`` (the read end of a pipe), the pipe's other end is closed, or the parent dies. A pipe, not a
     ``multiprocessing.Event``: an Event's internal lock held by a process that is killed or
     stopped hangs every other user of it for good.
 
@@ -99,16 +134,13 @@ def run_world_process(
         libc.prctl(pr_set_name, ctypes.c_char_p(b"hil-world"), 0, 0, 0)
     except (OSError, AttributeError):
         pass
-    if cpu is not None:
-        try:
-            os.sched_setaffinity(0, {cpu})
-        except OSError:
-            pass
+    granted = _realtime(cpu)
+    print("hil-world: real-time: " + ", ".join(f"{k} {v}" for k, v in granted.items()), file=sys.stderr, flush=True)
     world = make_world(scenario, realtime=True)
     step_s = world.step_s
     parent = os.getppid()
     try:
-        conn.send({"endpoints": world.endpoints})
+        conn.send({"endpoints": world.endpoints, "realtime": granted})  # the runtime may report it with its own
         t0 = time.perf_counter()
         n = 0
         max_lag = 0.0
