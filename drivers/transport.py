@@ -59,7 +59,9 @@ Decisions taken here:
   ``/dev/pts/*`` it is 0.
 * ``can://slcan/...`` opens ``drivers.slcan.SlcanBus``, python-can's ``slcan`` client with a reader
   that counts malformed lines and resynchronises instead of raising out of ``recv`` (issue 17,
-  item 7); every other interface is python-can's own.
+  item 7); ``can://inproc/<channel>`` opens ``drivers.cia402.channels.InProcessBus``, an in-process
+  bus that hands frames across without python-can ``virtual``'s deep copy per receiver (what lockstep
+  twins use); every other interface is python-can's own (``virtual`` included).
 """
 from __future__ import annotations
 
@@ -75,6 +77,7 @@ from typing import Any
 import can
 import serial
 
+from drivers.cia402 import channels as inproc
 from drivers.cia402.protocol import COB_SYNC
 from drivers.errors import TransportError
 from drivers.slcan import SlcanBus
@@ -253,6 +256,10 @@ def _open_real(address: CanAddress, key: tuple[str, str]) -> can.BusABC:
         if address.interface == "slcan":  # the project's reader, which survives line noise (drivers.slcan)
             del kwargs["interface"]
             return SlcanBus(**kwargs)
+        if address.interface == inproc.INTERFACE:  # the project's in-process bus (drivers.cia402.channels)
+            del kwargs["interface"]
+            kwargs.pop("bitrate", None)  # no wire: a bitrate means nothing to it
+            return inproc.InProcessBus(**kwargs)
         return can.Bus(**kwargs)
     except (can.CanError, OSError, ValueError, ImportError) as err:
         raise TransportError(f"cannot open CAN interface {address.interface!r} on channel {address.channel!r}: "

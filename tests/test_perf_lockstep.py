@@ -40,6 +40,9 @@ def test_perf_lockstep_prints_the_multiple_and_writes_the_json(tmp_path: Path, c
     assert r["sim_s"] == pytest.approx(r["ticks"] / r["rate_hz"])
     assert r["realtime_multiple"] == pytest.approx(r["sim_s"] / r["wall_s"])
     assert r["record_bytes"] > 0  # the run recorded
+    # the median whole tick (world and recording included), µs: there, and no more than the p99
+    assert 0 < r["tick_us_p50"] <= r["tick_us_p99"] < math.inf
+    assert "µs per tick (p50 " in text
     parts = r["parts_us_per_tick"]
     assert set(parts) == {*PARTS, "timers", "total"}
     assert all(parts[p] > 0 for p in ("world", "drivers", "controller", "ring", "recording", "timers"))

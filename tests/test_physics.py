@@ -225,3 +225,20 @@ def test_rng_stream_does_not_depend_on_the_python_hash_seed() -> None:
                               timeout=60, check=True)
         outputs.add(done.stdout.strip())
     assert outputs == {repr(make_rng(42, "ft_noise").random())}
+
+
+@pytest.mark.parametrize("profile", [None, "sine"])
+def test_contact_force_computes_the_floats_of_its_parts(profile: str | None) -> None:
+    """``contact_force_N`` evaluates the traverse coordinate once (issue 18, lockstep speed): the
+    same floats as the composition of ``surface_x_m``, ``surface_v_mps`` and ``stiffness_at_N_per_m``."""
+    from sim_devices.plants.surfaces import SineStiffness
+
+    env = Environment(SineSurface(0.002, 0.05), stiffness_N_per_m=4000.0, damping_Ns_per_m=25.0, feed_m_per_s=0.01,
+                      feed_start_s=0.5, stiffness_profile=SineStiffness(0.3, 0.02) if profile else None)
+    rng = np.random.default_rng(3)
+    for t, x, v in zip(rng.uniform(0.0, 3.0, 3000), rng.uniform(-0.003, 0.004, 3000), rng.normal(0, 0.01, 3000)):
+        t, x, v = float(t), float(x), float(v)
+        p = x - env.surface_x_m(t)
+        want = 0.0 if p <= 0.0 else max(0.0, env.stiffness_at_N_per_m(t) * p + env.damping_Ns_per_m * (v - env.surface_v_mps(t)))
+        assert env.contact_force_N(t, x, v) == want
+    assert env.contact_force_N(0.2, 0.003, 0.0) > 0.0  # before the feed starts, in contact

@@ -70,7 +70,15 @@ def rerun_record(cfg: Any, lockstep: bool, seed: int | None, duration_s: float |
     return {"config": cfg.source, "config_path": cfg.path, "overrides": list(cfg.overrides), "lockstep": lockstep,
             "seed": seed, "duration_s": duration_s, "faults": list(faults),
             "controller": cfg.controller, "controller_params": dict(cfg.controller_params),
-            "version": _version_once()}
+            "version": _version_once(), "plant_backend": _plant_backend()}
+
+
+def _plant_backend() -> str:
+    """What the simulated plants run on (``sim_devices.plants.compiled``): a rerun is bit-identical
+    only on the same backend."""
+    from sim_devices.plants.compiled import backend
+
+    return backend()
 
 
 #: the project's version, asked once per process (``git describe`` takes a few ms)

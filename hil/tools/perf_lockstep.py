@@ -30,6 +30,13 @@ Decisions taken here:
 * ``cpu_s`` (the process's CPU time over the ticks) and ``cpu_multiple`` are written beside the
   wall figures: on a shared machine another busy process steals wall time, rarely CPU time, so
   the two side by side say whether a slow figure was the code or the neighbours.
+* ``tick_us_p50`` (and ``tick_us_p99``) are percentiles of the wall time of each whole tick of the
+  plain run, world step and recording drains included (``ControlLoop.tick``, whose end steps the
+  world): the loop's own execution histogram stops before the world's step, so it would leave out
+  most of a lockstep tick. It is timed by wrapping ``tick`` for the plain run: two clock reads
+  and an append per tick (~0.2 µs, under 1 % of the default rig's tick), which the multiple
+  then includes. Nearest-rank percentiles of the exact times (ns), not the loop histogram's
+  1 µs bins; the safe stop's ticks are among them, as in ``sim_s``.
 * A rig whose devices are not all simulated is refused with a ``ConfigError`` naming its path:
   lockstep needs the simulated world.
 """
@@ -40,6 +47,7 @@ import dataclasses
 import functools
 import io
 import json
+import math
 import os
 import tempfile
 import time
@@ -71,8 +79,13 @@ def _lockstep_config(rig_path: str) -> RigConfig:
     return dataclasses.replace(cfg, telemetry=dataclasses.replace(cfg.telemetry, enabled=False))
 
 
-def _run_once(cfg: RigConfig, seconds: float) -> dict[str, Any]:
+def _run_once(cfg: RigConfig, seconds: float, tick_ns: list[int] | None = None) -> dict[str, Any]:
     """One lockstep run recording to a temporary file; the run's report plus ``run_wall_s``.
+
+    Args:
+        cfg: the rig's config (telemetry off).
+        seconds: loop time to simulate, s.
+        tick_ns: if given, receives the wall time of every tick, ns (``ControlLoop.tick`` wrapped).
 
     Raises:
         RuntimeError: the run did not end normally (its status and fault named).
@@ -80,7 +93,11 @@ def _run_once(cfg: RigConfig, seconds: float) -> dict[str, Any]:
     from hil.launch import run
 
     report: dict[str, Any] = {}
-    with tempfile.TemporaryDirectory(prefix="hil-perf-lockstep-") as d:
+    with contextlib.ExitStack() as stack, tempfile.TemporaryDirectory(prefix="hil-perf-lockstep-") as d:
+        if tick_ns is not None:
+            from hil.runtime.loop import ControlLoop
+
+            stack.enter_context(_each_call(ControlLoop, "tick", tick_ns))
         t0 = time.perf_counter()
         status = run(cfg, lockstep=True, duration_s=seconds, record_path=os.path.join(d, "perf.mcap"),
                      out=io.StringIO(), report=report)
@@ -89,6 +106,39 @@ def _run_once(cfg: RigConfig, seconds: float) -> dict[str, Any]:
     if status != 0 or "loop_wall_s" not in report:
         raise RuntimeError(f"lockstep run of {cfg.path} ended with status {status}: {report.get('fault')}")
     return report
+
+
+@contextlib.contextmanager
+def _each_call(cls: type, name: str, times_ns: list[int]) -> Iterator[None]:
+    """Wrap ``cls.name`` so each call appends its wall time (ns) to ``times_ns``; restored after."""
+    own = name in cls.__dict__
+    original = getattr(cls, name)
+    pc, append = time.perf_counter_ns, times_ns.append
+
+    @functools.wraps(original)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        t0 = pc()
+        try:
+            return original(*args, **kwargs)
+        finally:
+            append(pc() - t0)
+
+    setattr(cls, name, wrapper)
+    try:
+        yield
+    finally:
+        if own:
+            setattr(cls, name, original)
+        else:
+            delattr(cls, name)
+
+
+def _percentile_us(times_ns: list[int], q: float) -> float:
+    """The ``q`` quantile (0 < q < 1, nearest rank) of ``times_ns``, µs; NaN when empty."""
+    if not times_ns:
+        return float("nan")
+    ordered = sorted(times_ns)
+    return ordered[min(len(ordered) - 1, max(0, math.ceil(q * len(ordered)) - 1))] / 1e3
 
 
 @contextlib.contextmanager
@@ -179,7 +229,8 @@ def measure(rig_path: str, seconds: float = DEFAULT_SECONDS, *, parts: bool = Tr
 
     Returns:
         ``rig``, ``rate_hz``, ``sim_s``, ``wall_s``, ``realtime_multiple``, ``ticks``,
-        ``us_per_tick``, ``cpu_s``, ``cpu_multiple``, ``run_wall_s``, ``record_bytes`` and, with ``parts``,
+        ``us_per_tick``, ``cpu_s``, ``cpu_multiple``, ``run_wall_s``, ``record_bytes``, ``tick_us_p50`` and
+        ``tick_us_p99`` (percentiles of each tick's wall time, world and recording included, µs) and, with ``parts``,
         ``parts_us_per_tick`` (part -> µs per tick: ``PARTS``, ``timers`` and ``total``).
 
     Raises:
@@ -190,7 +241,8 @@ def measure(rig_path: str, seconds: float = DEFAULT_SECONDS, *, parts: bool = Tr
     if not (isinstance(seconds, (int, float)) and seconds > 0 and seconds < float("inf")):
         raise ValueError(f"seconds = {seconds!r}: expected a positive number of simulated seconds")
     cfg = _lockstep_config(rig_path)
-    report = _run_once(cfg, seconds)
+    tick_ns: list[int] = []
+    report = _run_once(cfg, seconds, tick_ns)
     sim_s = report["ticks"] * report["period_s"]
     wall_s, cpu_s = report["loop_wall_s"], report["loop_cpu_s"]
     out: dict[str, Any] = {
@@ -199,6 +251,7 @@ def measure(rig_path: str, seconds: float = DEFAULT_SECONDS, *, parts: bool = Tr
         "us_per_tick": wall_s * 1e6 / max(1, report["ticks"]), "cpu_s": cpu_s,
         "cpu_multiple": sim_s / cpu_s if cpu_s > 0 else float("inf"), "run_wall_s": report["run_wall_s"],
         "record_bytes": report["record_bytes"],
+        "tick_us_p50": _percentile_us(tick_ns, 0.5), "tick_us_p99": _percentile_us(tick_ns, 0.99),
     }
     if parts:
         out["parts_us_per_tick"] = _parts_run(cfg, seconds)
@@ -228,7 +281,8 @@ def perf_lockstep(rig_path: str, seconds: float = DEFAULT_SECONDS, json_path: st
         f"{os.cpu_count()} CPUs")
     say(f"{r['sim_s']:.3f} s simulated ({r['ticks']} ticks) in {r['wall_s']:.3f} s of ticks "
         f"({r['run_wall_s']:.3f} s with bring-up and the file's finish): {r['realtime_multiple']:.1f}x real time, "
-        f"{r['us_per_tick']:.1f} µs per tick; {r['cpu_s']:.3f} s of CPU ({r['cpu_multiple']:.1f}x)")
+        f"{r['us_per_tick']:.1f} µs per tick (p50 {r['tick_us_p50']:.1f}, p99 {r['tick_us_p99']:.1f}); "
+        f"{r['cpu_s']:.3f} s of CPU ({r['cpu_multiple']:.1f}x)")
     if parts:
         p = r["parts_us_per_tick"]
         say("µs per tick (instrumented run): " + ", ".join(f"{k} {p[k]:.1f}" for k in (*PARTS, "timers", "total")))

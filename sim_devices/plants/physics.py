@@ -27,6 +27,7 @@ from collections import deque
 
 import numpy as np
 
+from sim_devices.plants.compiled import MIN_COMPILED_STEPS, axis_steps
 from sim_devices.plants.surfaces import (ArcSurface, FlatSurface, SineSurface, StiffnessProfile, Surface, check_number,
                                   surface_from_config)
 
@@ -166,6 +167,7 @@ class PositionAxis:
         pending = self._pending
         t, x, v, r = self._t_ns, self._x, self._v, self._active_target
         coeffs = self._coeffs.get(h_ns) or self._discretise(h_ns)
+        steps = axis_steps()
         while t < t_to_ns:
             while pending and pending[0][0] <= t:
                 r = pending.popleft()[1]
@@ -174,6 +176,12 @@ class PositionAxis:
             if t_to_ns - t < h_ns:
                 h = t_to_ns - t
                 p11, p12, p21, p22 = self._coeffs.get(h) or self._discretise(h)
+            elif steps is not None:  # the steps before the next setpoint change (or the end), compiled
+                stop = pending[0][0] if pending and pending[0][0] < t_to_ns else t_to_ns
+                n = min(-(-(stop - t) // h_ns), (t_to_ns - t) // h_ns)
+                if n >= MIN_COMPILED_STEPS:
+                    t, x, v = steps(t, n, h_ns, x, v, r, p11, p12, p21, p22)
+                    continue
             # Propagating the error x - r (not x) keeps rest at a setpoint and the steady state exact.
             d = x - r
             x = r + (p11 * d + p12 * v)
@@ -222,8 +230,11 @@ def advance_axis(axis: PositionAxis, t_s: float, h_s: float) -> None:
     ``t_set + delay_s``).
     """
     n = round((t_s - axis.t_s) / h_s)
-    for _ in range(n):
-        axis.step(h_s)
+    if n > 0:  # n steps of h_s in one call: the floats of n ``axis.step(h_s)``, checked once
+        h_ns = round(check_number("dt_s", h_s, 0.0, 1.0, lo_open=True) * NS_PER_S)
+        if h_ns < 1:
+            raise ValueError(f"dt_s = {h_s!r}: expected at least 1 ns")
+        axis._run_until_ns(axis._t_ns + n * h_ns, h_ns)
     rest = t_s - axis.t_s
     if rest > 1e-12:
         axis.step(rest)
@@ -305,11 +316,18 @@ class Environment:
         Returns:
             ``max(0, k p + c p')`` in contact, else 0.
         """
-        p = x_m - self.surface_x_m(t_s)
+        # ``surface_x_m``, ``surface_v_mps`` and ``stiffness_at_N_per_m`` inlined on one ``s``: the same
+        # floats, one traverse coordinate instead of three (this runs every device step)
+        feed, start = self.feed_m_per_s, self.feed_start_s
+        s = feed * max(0.0, t_s - start)
+        surface = self.surface
+        p = x_m - surface.x_m(s)
         if p <= 0.0:
             return 0.0
-        p_dot = v_mps - self.surface_v_mps(t_s)
-        return max(0.0, self.stiffness_at_N_per_m(t_s) * p + self.damping_Ns_per_m * p_dot)
+        p_dot = v_mps - (0.0 if t_s <= start or feed == 0.0 else surface.slope(s) * feed)
+        k = self.stiffness_N_per_m if self.stiffness_profile is None else \
+            self.stiffness_N_per_m * self.stiffness_profile.factor(s)
+        return max(0.0, k * p + self.damping_Ns_per_m * p_dot)
 
 
 class ForceAxisPlant:

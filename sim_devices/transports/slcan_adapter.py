@@ -4,9 +4,10 @@ In real-time simulation the twins live in the world process and the drivers in t
 process. The driver reaches them as it would through a USB-CAN adapter: it opens python-can's
 ``slcan`` interface on ``port_path`` (``can://slcan/dev/pts/N?bitrate=1000000&node=2``). This
 adapter holds the pty master, speaks the SLCAN ASCII protocol there, and forwards frames between
-the pty and its in-process bus: a python-can ``virtual`` channel shared with the twins, with
-``receive_own_messages`` off (else every frame from the pty would come straight back). The world
-calls ``service()`` (non-blocking) each step; the adapter has no thread or clock of its own.
+the pty and its in-process bus: a channel of ``drivers.cia402.channels.InProcessBus`` shared with
+the twins (python-can's ``virtual`` works too), with ``receive_own_messages`` off (else every frame
+from the pty would come straight back). The world calls ``service()`` (non-blocking) each step;
+the adapter has no thread or clock of its own.
 
 The protocol, as python-can's ``can.interfaces.slcan`` client (4.x) uses it. Every command ends
 with CR (0x0D); the adapter answers CR for OK and BEL (0x07) for an error, ``z`` CR / ``Z`` CR for a
@@ -173,7 +174,7 @@ class SlcanAdapter:
 
         Args:
             bus: The adapter's side of the twins' bus (owned: ``close`` shuts it down), e.g.
-                ``can.Bus(interface="virtual", channel=..., receive_own_messages=False)``.
+                ``InProcessBus(channel=..., receive_own_messages=False)`` (``drivers.cia402.channels``).
             bitrate: The simulated network's bitrate, bit/s (one of ``BITRATE_COMMANDS``' values).
             serial_number: Four letters or digits, answered to ``N``.
 

@@ -1,16 +1,20 @@
-"""A CiA 402 DC motor drive's twin on CANopen in a world: one python-can ``virtual`` channel per
-world for all its drives, and in real time one SLCAN adapter on a pty; its parameters and faults.
+"""A CiA 402 DC motor drive's twin on CANopen in a world: one in-process CAN channel per world
+for all its drives, and in real time one SLCAN adapter on a pty; its parameters and faults.
 
 Decisions taken here:
 
-* The CAN twins of one world share one bus, as the lab's drives share ``can0``: one ``virtual``
-  channel named uniquely per world (virtual channels are process-global, and two runs in one
+* The CAN twins of one world share one bus, as the lab's drives share ``can0``: one in-process
+  channel named uniquely per world (channels are process-global, and two runs in one
   process must not hear each other), and in real time one SLCAN adapter on it, so both drivers
   open the same pty and share one bus and one SYNC producer (``drivers.transport``).
 * The twin's physical parameters (motor, gear, encoder) come from the scenario's
   ``twins.<device>`` table; the driver's settings must agree with the twin where both state the
   same thing (counts per metre, rated torque): a mismatch is a scenario error, since the driver
   would otherwise convert every value wrongly.
+* The channel is ``drivers.cia402.channels.InProcessBus`` (``can://inproc/...``), not python-can's
+  ``virtual``: the same hearing of frames, without a deep copy of every frame per receiver (71
+  copies a lockstep tick on seed 000). In real time too, between the twins and the SLCAN adapter
+  (one process, single-threaded there as well).
 """
 from __future__ import annotations
 
@@ -85,22 +89,21 @@ class Cia402Kind(Cia402DriveKind):
 
     def make(self, name: str, settings: Any, params: dict[str, Any], *, realtime: bool, seed: int,
              offset_N_Nm: tuple[float, ...], shared: dict[str, Any]) -> TwinHandle:
-        import can
-
+        from drivers.cia402.channels import INTERFACE, InProcessBus
         from sim_devices.twins.cia402.twin import Cia402CanTwin
 
         if "can_channel" not in shared:
             shared["can_channel"] = f"hil-{os.getpid()}-{uuid.uuid4().hex[:12]}"
         channel = shared["can_channel"]
-        bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+        bus = InProcessBus(channel=channel, receive_own_messages=False)
         tw = Cia402CanTwin(bus, node_id=settings.node_id, **params)
-        h = TwinHandle(name, self.kind, tw, f"can://virtual/{channel}?node={settings.node_id}", closers=[tw.close],
+        h = TwinHandle(name, self.kind, tw, f"can://{INTERFACE}/{channel}?node={settings.node_id}", closers=[tw.close],
                        kinder=self)
         if realtime:
             if "slcan" not in shared:  # one adapter for the bus, serviced by the first twin's handle
                 from sim_devices.transports.slcan_adapter import SlcanAdapter
 
-                adapter = SlcanAdapter(can.Bus(interface="virtual", channel=channel, receive_own_messages=False),
+                adapter = SlcanAdapter(InProcessBus(channel=channel, receive_own_messages=False),
                                        bitrate=CAN_BITRATE)
                 shared["slcan"] = adapter
                 h.service = adapter.service

@@ -36,6 +36,15 @@ watchdog and sensor-change bits. Decisions where the documents are silent:
   the command the words hold what the host wrote.
 * A refused 0x0a00 (a full scale <= 0 or above max_full_scale) answers -1, the header's
   "negative number on error"; which negative number the DSP uses is not found (1.2).
+* The samples are computed on Python floats, not numpy arrays (issue 18): a lockstep world step
+  is 8 samples, and numpy's per-call cost on arrays of 8 made the cascade ~670 µs of a seed 000
+  tick. Each filter keeps the closed form it had in numpy (per chunk of 32 inputs counted from
+  the first of an ``advance_to``, y_k = c^k (y_0 + alpha sum c^-j x_j), summed in order as
+  ``np.cumsum`` does), so every word and every filter state is the same float64 to the bit
+  (``tests/test_jr3_twin_cascade.py`` runs the numpy form beside it); the plain recurrence
+  would round differently and change recorded bytes. With the twin's own noise off (as worlds
+  use it: they add theirs to the wrench) the load is held over a call, so one raw count serves
+  all its samples and no random numbers are drawn (the generator serves only that noise).
 """
 from __future__ import annotations
 
@@ -43,11 +52,13 @@ import math
 import mmap
 import os
 import secrets
+import struct
 from collections.abc import Sequence
 
 import numpy as np
 
 from drivers.jr3 import protocol as p
+from sim_devices.twins.jr3.cascade import ALPHA, CHUNK, POW, ROUND, TAKES_PERIOD, filter_takes, lowpass
 
 SAMPLE_RATE_HZ = 8000.0
 MAX_FULL_SCALE_N_NM = (200.0, 200.0, 400.0, 12.0, 12.0, 12.0)
@@ -62,11 +73,15 @@ COPYRIGHT = "(C) JR3 INC TWIN"
 CAL_CRC_BAD_AFTER_PLUG_S = 1.0
 """cal_crc_bad after a sensor change, s ("should clear within a couple of seconds")."""
 
-_ALPHA = 1.0 - math.exp(-2.0 * math.pi / 16.0)
-"""First-order step per update for a cutoff of 1/16 of the update rate."""
 _SIZE = p.SENSOR_WORDS * p.BYTES_PER_WORD
+_WORD = struct.Struct("<I")
 _BUSY_SAMPLES = round(p.BUSY_TIME_S * SAMPLE_RATE_HZ)
 _OFFSET_SAMPLES = round(p.OFFSET_TIME_S * SAMPLE_RATE_HZ)
+_UNIT = (1.0, 1.0, 1.0, 0.1, 0.1, 0.1)
+"""Word units of the axes: N for forces, dN*m for moments (the twin's units 1)."""
+_SAT = float(p.sat_value(ADC_BITS))
+_CPFS = p.COUNTS_PER_FULL_SCALE
+_NEAR_SAT = p.NEAR_SAT_DEFAULT
 
 
 class Jr3Twin:
@@ -88,12 +103,13 @@ class Jr3Twin:
             ValueError: a sequence that is not six finite numbers (full scales > 0).
         """
         self._noise = _six(noise_std_N_Nm, "noise_std_N_Nm", lo=0.0)
+        self._noisy = any(v > 0.0 for v in self._noise)
         max_fs = _six(max_full_scale_N_Nm, "max_full_scale_N_Nm", lo=1e-9)
         self._bias = _six(offset_N_Nm, "offset_N_Nm")
         self._rng = np.random.default_rng(seed)
         # units 1: N and dN*m; the words are integers in those units
         self._max_fs_words = np.array([round(v if i < 3 else v * 10) for i, v in enumerate(max_fs)], dtype=np.int64)
-        self._unit = np.array([1.0, 1.0, 1.0, 0.1, 0.1, 0.1])
+        self._max_fs_f = [float(v) for v in self._max_fs_words]
         name = f"{os.environ.get('HIL_SHM_PREFIX', 'hil')}-jr3-{secrets.token_hex(6)}"
         self._path = f"/dev/shm/{name}"
         fd = os.open(self._path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o600)
@@ -106,13 +122,16 @@ class Jr3Twin:
             raise
         os.close(fd)
         self._slots = np.frombuffer(self._mm, dtype="<u4")
+        self._raw_slots = self._slots[p.RAW_CHANNELS:p.RAW_CHANNELS + 16 * p.RAW_CHANNEL_WORDS].reshape(16, p.RAW_CHANNEL_WORDS)
+        self._filter_slots = self._slots[p.FILTER0:p.FILTER0 + p.N_FILTERS * p.FILTER_WORDS].reshape(p.N_FILTERS, p.FILTER_WORDS)
         self._k = 0  # samples computed so far
         self._t_s = 0.0
-        self._wrench = np.zeros(6)
+        self._wrench: tuple[float, ...] = (0.0,) * 6
         self._fs_words = self._max_fs_words.copy()
-        self._offsets = np.zeros(6)  # counts at the current full scale
-        self._ratio = np.ones(6)  # max full scale / full scale: raw counts -> data counts
-        self._filt = np.zeros((p.N_FILTERS, 6))
+        # plain lists, not arrays: the cascade runs on scalars (see "Decisions taken here")
+        self._offsets = [0.0] * 6  # counts at the current full scale
+        self._ratio = [1.0] * 6  # max full scale / full scale: raw counts -> data counts
+        self._filt = [[0.0] * 6 for _ in range(p.N_FILTERS)]
         self._sat_bits = 0
         self._counts = [0] * 6
         self._count_x = 0
@@ -124,7 +143,7 @@ class Jr3Twin:
         self._saturate: set[int] = set()
         self._crc_bad_until = -1  # sample until which cal_crc_bad shows
         self._busy_until = -1  # sample until which system_busy shows
-        self._raw = np.zeros(6, dtype=np.int64)
+        self._raw = [0] * 6
         self.sim_commands: list[int] = []
         self._write_static()
         self._write_dynamic()
@@ -145,7 +164,7 @@ class Jr3Twin:
         mm, self._mm = self._mm, None
         if mm is None:
             return
-        del self._slots
+        del self._slots, self._filter_slots, self._raw_slots
         mm.close()
         try:
             os.unlink(self._path)
@@ -176,7 +195,12 @@ class Jr3Twin:
         if self._mm is None:
             raise RuntimeError("Jr3Twin is closed")
         if wrench_N_Nm is not None:
-            self._wrench = np.array(_six(wrench_N_Nm, "wrench_N_Nm"))
+            w = tuple(map(float, wrench_N_Nm))
+            # x - x is 0.0 for a finite x and NaN otherwise: one sum checks all six (else the full check raises)
+            if len(w) != 6 or (w[0] - w[0]) + (w[1] - w[1]) + (w[2] - w[2]) + (w[3] - w[3]) + (w[4] - w[4]) \
+                    + (w[5] - w[5]) != 0.0:
+                w = _six(wrench_N_Nm, "wrench_N_Nm")
+            self._wrench = w
         n = int(math.floor(t_s * SAMPLE_RATE_HZ + 1e-9)) - self._k
         if n <= 0:
             return
@@ -231,7 +255,7 @@ class Jr3Twin:
 
     # -- the DSP ---------------------------------------------------------------------------------
     def _run(self, n: int) -> None:
-        """Compute ``n`` samples, vectorised over the samples between two command completions."""
+        """Compute ``n`` samples, in segments between two command completions."""
         while n > 0:
             seg = n
             if self._pending is not None:
@@ -244,40 +268,80 @@ class Jr3Twin:
             n -= seg
 
     def _segment(self, n: int) -> None:
-        ks = np.arange(self._k + 1, self._k + n + 1)
-        self._k += n
+        """Compute ``n`` samples on Python floats, each filter's arithmetic that of ``lowpass``
+        (inlined here: this runs for every world step)."""
+        k0 = self._k
+        self._k = k0 + n
         self._count_x = (self._count_x + n) & 0xFFFF
-        noise = self._rng.standard_normal((n, 6)) * self._noise
+        noise = (self._rng.standard_normal((n, 6)) * self._noise).tolist() if self._noisy else None
         if self._watchdog:  # no sensor data: nothing but the DSP's idle counter moves
             return
-        sat = p.sat_value(ADC_BITS)
-        # raw ADC counts: 16384 at the max full scale, clipped at the ADC's saturation
-        load = (self._wrench + self._bias + noise) / self._unit
-        raw = np.rint(load * p.COUNTS_PER_FULL_SCALE / self._max_fs_words)
-        for i in self._saturate:
-            raw[:, i] = sat
-        raw = np.clip(raw, -sat, sat)
-        last = np.abs(raw[-1])
-        self._raw = raw[-1].astype(np.int64)
-        self._sat_bits = int(sum(1 << i for i in range(6) if last[i] >= sat))
-        self._warnings = int(sum(1 << i for i in range(6) if last[i] >= p.NEAR_SAT_DEFAULT))
-        seq = np.clip(np.rint(raw * self._ratio - self._offsets), -0x8000, 0x7FFF)  # filter0
-        f = self._filt
-        f[0] = seq[-1]
-        seq_ks = ks
-        self._counts[0] = (self._counts[0] + n) & 0xFFFF
-        for m in range(1, 7):  # filter m runs every 4^(m-1) samples on filter m-1
-            if m > 1:
-                take = seq_ks % (4 ** (m - 1)) == 0
-                seq, seq_ks = seq[take], seq_ks[take]
-                if not len(seq):
-                    break
-                self._counts[m - 1] = (self._counts[m - 1] + len(seq)) & 0xFFFF
-            seq = _lowpass(f[m], seq)
-            f[m] = seq[-1]
+        sat = _SAT
+        takes = filter_takes(k0 % TAKES_PERIOD, n)
+        counts = self._counts
+        counts[0] = (counts[0] + n) & 0xFFFF
+        for m, take in enumerate(takes, start=2):
+            counts[m - 1] = (counts[m - 1] + len(take)) & 0xFFFF
+        f, ratio, offsets, mfs, saturate = self._filt, self._ratio, self._offsets, self._max_fs_f, self._saturate
+        alpha, pw, chunk = ALPHA, POW, CHUNK
+        f0, f1 = f[0], f[1]
+        sat_bits = warnings = 0
+        for a, (w, b, unit) in enumerate(zip(self._wrench, self._bias, _UNIT)):
+            if noise is None:  # the load is held over the segment: one raw count for all its samples
+                # np.rint then np.clip, on floats without builtin calls: clipping first to the
+                # integral bounds gives the same, and adding and taking away 1.5 * 2^52 rounds to
+                # the nearest integer, ties to even (|value| < 2^51), as rint does
+                if a in saturate:
+                    raw = sat
+                else:
+                    r = (w + b) / unit * _CPFS / mfs[a]
+                    raw = (((sat if r > sat else -sat if r < -sat else r) + ROUND) - ROUND)
+                q = raw * ratio[a] - offsets[a]
+                x = ((32767.0 if q > 32767.0 else -32768.0 if q < -32768.0 else q) + ROUND) - ROUND
+                seq = None
+            else:
+                raws = [sat if a in saturate else min(max(float(round((w + b + row[a]) / unit * _CPFS / mfs[a])), -sat), sat)
+                        for row in noise]
+                raw = raws[-1]
+                seq = [float(min(max(round(r * ratio[a] - offsets[a]), -0x8000), 0x7FFF)) for r in raws]
+                x = seq[-1]
+            self._raw[a] = int(raw)
+            if abs(raw) >= sat:
+                sat_bits |= 1 << a
+            if abs(raw) >= _NEAR_SAT:
+                warnings |= 1 << a
+            f0[a] = x
+            # filter 1, on every sample
+            y0 = y = f1[a]
+            out: list[float] = []
+            if seq is None and n <= chunk:
+                acc = 0.0
+                for c in pw[:n]:
+                    acc += x / c
+                    y = c * (y0 + alpha * acc)
+                    out.append(y)
+            else:
+                out = lowpass(y0, [x] * n if seq is None else seq)
+                y = out[-1]
+            f1[a] = y
+            # filters 2..6 on the samples each runs on
+            for fm, take in zip(f[2:], takes):
+                y0 = y = fm[a]
+                if len(take) <= chunk:
+                    acc, new = 0.0, []
+                    for c, j in zip(pw, take):
+                        acc += out[j] / c
+                        y = c * (y0 + alpha * acc)
+                        new.append(y)
+                    out = new
+                else:
+                    out = lowpass(y0, [out[j] for j in take])
+                    y = out[-1]
+                fm[a] = y
+        self._sat_bits, self._warnings = sat_bits, warnings
 
     def _take_command(self) -> None:
-        code = int(self._slots[p.COMMAND_WORD0]) & 0xFFFF
+        code = _WORD.unpack_from(self._mm, p.COMMAND_WORD0 * p.BYTES_PER_WORD)[0] & 0xFFFF  # once a world step
         if code == 0 or code & 0x8000 or self._pending is not None:
             return
         self.sim_commands.append(code)
@@ -292,10 +356,10 @@ class Jr3Twin:
         base, arg = code & 0xFF00, code & 0xFF
         ok = True
         if code == p.CMD_RESET_OFFSETS:
-            self._offsets = self._offsets + self._filt[0]
+            self._offsets = [o + v for o, v in zip(self._offsets, self._filt[0])]
             self._write_offsets()
         elif code == p.CMD_SET_OFFSETS:
-            self._offsets = np.array([p.to_s16(int(v)) for v in self._slots[p.OFFSETS:p.OFFSETS + 6]], dtype=float)
+            self._offsets = [float(p.to_s16(int(v))) for v in self._slots[p.OFFSETS:p.OFFSETS + 6]]
         elif base == p.CMD_USE_OFFSET and arg < 16:
             self._slots[p.OFFSET_NUM] = arg  # one offset set is modelled: choosing one keeps it
         elif base == p.CMD_USE_TRANSFORM and arg < 16:
@@ -307,10 +371,10 @@ class Jr3Twin:
             new = np.array([p.to_s16(int(v)) for v in self._slots[p.FULL_SCALE:p.FULL_SCALE + 6]], dtype=np.int64)
             ok = bool(np.all(new > 0) and np.all(new <= self._max_fs_words))
             if ok:  # offsets are counts of the full scale: keep what they mean
-                self._offsets = self._offsets * self._fs_words / new
-                self._filt = self._filt * self._fs_words / new
+                self._offsets = (np.array(self._offsets) * self._fs_words / new).tolist()
+                self._filt = (np.array(self._filt) * self._fs_words / new).tolist()
                 self._fs_words = new
-                self._ratio = self._max_fs_words / new
+                self._ratio = (self._max_fs_words / new).tolist()
                 self._write_offsets()  # rescaled to the new full scale
         else:
             ok = False
@@ -323,7 +387,7 @@ class Jr3Twin:
 
     def _write_offsets(self) -> None:
         """Write the DSP's offsets into offsets[] (only when the DSP changed them: see the module)."""
-        self._write_words(p.OFFSETS, np.clip(np.rint(self._offsets), -0x8000, 0x7FFF))
+        self._write_words(p.OFFSETS, np.clip(np.rint(np.array(self._offsets)), -0x8000, 0x7FFF))
 
     def _write_static(self) -> None:
         s = self._write_words
@@ -346,39 +410,21 @@ class Jr3Twin:
             errors |= p.SYSTEM_BUSY
         if k < self._crc_bad_until:
             errors |= p.CAL_CRC_BAD
-        raw_time = round(k * 1e6 / SAMPLE_RATE_HZ) & 0xFFFF
-        raw = np.zeros((16, p.RAW_CHANNEL_WORDS), dtype=np.int64)
-        raw[:, 0] = raw_time
-        raw[0, 1] = 10000  # channel 0: excitation voltage (a fixed reading)
-        raw[1:7, 1] = self._raw
-        self._write_words(p.RAW_CHANNELS, raw.ravel())
+        raw_time = _slot(round(k * 1e6 / SAMPLE_RATE_HZ) & 0xFFFF)
+        # each block rewritten whole through views of the slots (a few numpy assignments): an array
+        # per block and then ``_slots`` cost about twice as much, once per lockstep tick
+        rv = self._raw_slots
+        rv[:, 0] = raw_time
+        rv[:, 2:] = 0
+        rv[7:, 1] = 0
+        rv[0, 1] = 10000  # channel 0: excitation voltage (a fixed reading)
+        rv[1:7, 1] = [_slot(v) for v in self._raw]
         # full_scale[] and offsets[] are not rewritten here: they are the host's parameters
-        blocks = np.zeros((p.N_FILTERS, p.FILTER_WORDS))
-        blocks[:, :6] = np.clip(np.rint(self._filt), -0x8000, 0x7FFF)
-        self._write_words(p.FILTER0, blocks.ravel())
-        self._write_words(p.COUNT1, self._counts + [0, self._count_x, self._warnings, errors])
-
-
-_CHUNK = 32
-"""Samples per closed-form step of ``_lowpass`` (c^-32 ~ 3e5 keeps float64 exact enough)."""
-_C = 1.0 - _ALPHA
-_POW = _C ** np.arange(1, _CHUNK + 1)
-
-
-def _lowpass(y0: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """The first-order filter y_k = y_(k-1) + alpha (x_k - y_(k-1)) over the rows of ``x``, from ``y0``.
-
-    Closed form per chunk: y_k = c^k (y_0 + alpha * sum_(j<=k) c^-j x_j), c = 1 - alpha.
-    """
-    out = np.empty_like(x, dtype=float)
-    y = np.asarray(y0, dtype=float)
-    for s in range(0, len(x), _CHUNK):
-        xc = x[s:s + _CHUNK]
-        cp = _POW[:len(xc), None]
-        out[s:s + len(xc)] = cp * (y + _ALPHA * np.cumsum(xc / cp, axis=0))
-        y = out[s + len(xc) - 1]
-    return out
-
+        w = np.clip(np.rint(np.array(self._filt)), -0x8000, 0x7FFF).astype(np.int64) & 0xFFFF
+        fv = self._filter_slots
+        fv[:, :6] = w | np.where(w & 0x8000, 0xFFFF0000, 0)
+        fv[:, 6:] = 0
+        self._slots[p.COUNT1:p.COUNT1 + 10] = [_slot(v) for v in (*self._counts, 0, self._count_x, self._warnings, errors)]
 
 def _slots(values: Sequence[int] | np.ndarray) -> np.ndarray:
     """Words (int or float counts) as PCI slots, as ``_slot`` does one."""
