@@ -35,12 +35,14 @@ from hil.runtime.loop import MODE_NAMES, ControlLoop
 from hil.wire.commands import COMMAND_RING_CAPACITY, COMMAND_SLOT_SIZE
 from hil.runtime.rig import Rig
 from hil.wire.ring import MSG_EVENT, MessageRing, SampleRing
+from hil.system.cores import CoreClaim, claim_cores, world_cpu_env
 from hil.system.rt import restore_after_realtime, set_process_name, setup_realtime
 from hil.system.signals import StopSignals, children_deaf, signal_name, start_resource_tracker
-from hil.run_guards import check_file_size_limit, drop_unstarted_recording, existed, recording_shortfall
+from hil.run_guards import check_file_size_limit, drop_unstarted_recording, existed
 from hil.telemetry.provenance import rerun_record, run_info
 from hil.telemetry.sidecar import Sidecar, run_sidecar
-from hil.telemetry.sidecar_config import SidecarConfig
+from hil.telemetry.sidecar_config import SidecarConfig, sidecar_options
+from hil.telemetry.split import split_shortfall
 from hil.tools.banner import start_banner
 from sim_devices.faults import FaultSpec
 
@@ -193,7 +195,7 @@ class _Run:
             command_ring=self.commands.name if token else None, reply_ring=self.replies.name if token else None,
             token=token, tls=dict(cfg.telemetry.tls), login=cfg.telemetry.login, foxglove=None if self.lockstep else cfg.telemetry.foxglove,
             rerun=rerun_record(cfg, self.lockstep, self.seed, self.duration_s, [f.text for f in self.faults]),
-            info=run_info(cfg, self.lockstep))
+            info=run_info(cfg, self.lockstep), **sidecar_options(cfg.telemetry, lockstep=self.lockstep))
 
     def _start_sidecar(self, scfg: SidecarConfig) -> bool:
         self.record_was_there = existed(self.record_path)
@@ -237,16 +239,20 @@ class _Run:
         stopper = StopSignals()
         granted: dict[str, str] = {}
         rig: Rig | None = None
+        cores = CoreClaim(None)  # lockstep pins nothing
         try:
             stopper.install()
+            if not self.lockstep:  # a core another run holds is refused before anything starts
+                cores = claim_cores(cfg.path, cfg.name, cfg.cpu)
             if not self._start_sidecar(self._sidecar_config()):
                 return EXIT_SIDECAR
             try:
-                rig = Rig(cfg, lockstep=self.lockstep, seed=self.seed, faults=self.faults)
+                with world_cpu_env(cores):  # the world process's own core, where there is one
+                    rig = Rig(cfg, lockstep=self.lockstep, seed=self.seed, faults=self.faults)
                 if not self.lockstep:
                     # after the world process is spawned (it must not inherit SCHED_FIFO), before
                     # bring-up: once the axis is in OP its watchdog allows 100 ms without process data
-                    granted = setup_realtime(cpu=_control_cpu())
+                    granted = setup_realtime(cpu=cores.cpu, rate_hz=cfg.rate_hz, spin_fraction=cfg.spin_fraction)
                     self._say("hil: real-time setup: " + ", ".join(f"{k} {v}" for k, v in granted.items()))
                 rig.bring_up(reset_faults=self.reset_faults)
             except DeviceError as err:
@@ -269,6 +275,7 @@ class _Run:
             if rig is not None:
                 rig.close()
             self._stop_sidecar()
+            cores.release()
 
     def _loop(self, rig: Rig, stopper: StopSignals, granted: dict[str, str]) -> int:
         cfg = self.cfg
@@ -361,7 +368,7 @@ class _Run:
         if self.start_failed and drop_unstarted_recording(self.record_path, self.record_was_there):
             self._say(f"hil: removed {self.record_path}: the run did not start, it recorded nothing")
         elif self.status == EXIT_OK and self.record_path and self.expected_samples:
-            short = recording_shortfall(self.record_path, self.expected_samples)
+            short = split_shortfall(self.record_path, self.expected_samples)  # every part of a split one
             if short is not None:  # a full disk or a file-size limit cut it: the sidecar went on without it
                 self._say(f"hil: the recording {self.record_path} is incomplete: {short} (exit status {EXIT_SIDECAR})")
                 self.status = EXIT_SIDECAR
@@ -451,12 +458,6 @@ def _lockstep_service(rig: Rig, sidecar: Sidecar | None, fired: Callable[[Rig, f
                 progress(t_next_s)
 
     return after_tick
-
-
-def _control_cpu() -> int | None:
-    """The control loop's core: the last one, when there is more than one."""
-    n = os.cpu_count() or 1
-    return n - 1 if n > 1 else None
 
 
 def _sidecar_failed(cfg: RigConfig, record_path: str | None, detail: str) -> str:

@@ -349,7 +349,7 @@ def test_panel_renders_state_stats_and_events() -> None:
         panel.on_event({"t": 0.1 * k, "kind": "contact", "contact": k % 2 == 0})
     lines = panel.lines()
     assert "controller adaptive  mode track  contact yes" in lines[0]
-    assert "f 5.012 N" in lines[0] and "x 0.010200 m" in lines[0]
+    assert "f 5.012 N" in lines[0] and "x 10.2000 mm" in lines[0]
     assert "ticks 1500  misses 2  lateness p50 11  p99 40  p99.9 95  max — µs" in lines[1]
     assert len(lines) == 8 and "t 0.200 s  contact" in lines[3] and "t 0.600" in lines[7]
 

@@ -59,7 +59,7 @@ def test_render_status_block_and_nan_as_dash() -> None:
     lines = frame.split("\n")
     assert lines[0] == f"hil watch  {RIG}  [live]"
     assert "controller adaptive   mode contact   contact yes   t 1.500 s" in frame
-    assert "f — N   fd 5.000 N   x — m   x_cmd 0.010300 m" in frame
+    assert "f — N   fd 5.000 N   x — mm   x_cmd 10.3000 mm" in frame
     assert "lateness p99 40 µs   misses 2   ticks 1500   last state 0.3 s ago" in frame
     assert "\x1b" not in frame
 

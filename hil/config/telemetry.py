@@ -7,11 +7,25 @@ Decisions taken here:
   ``telemetry.allow_plain_listen_any = true``. A ``tls/`` or ``quic/`` listen needs the
   ``[telemetry] tls`` table (zenoh cannot listen on them without a certificate), so it is refused
   without one. ``hil run --listen`` is held to the same rule (``check_listen``).
+* ``live_rate_hz`` (samples per second of sample time on zenoh and the Foxglove view; the
+  recording keeps every sample) defaults to 1000: every rig at or below 1 kHz publishes every
+  sample as before, a 10 kHz rig every tenth (the reasons are in ``hil.telemetry.live``). Above
+  the rig's rate it simply means every sample, so it is not checked against the rate here.
+* ``event_history`` (events kept for ``hil/<rig>/info``, so a late ``hil watch`` sees them)
+  defaults to 100 and is at most 10 000 (an answer of about 2 MB).
+* ``split_every_s`` (a recording in parts of that much sample time, each a complete file:
+  ``hil.telemetry.split``) is 0 (off) by default, so a run is one file as before; otherwise it
+  is at least 1 s, the recorder's flush period (a shorter part would be mostly header and summary), and it
+  is in seconds like every other time of the rig (``3600`` for an hour).
+* These keys live on :class:`TelemetrySettings`, a subclass of the model's ``TelemetryConfig``,
+  so the model module stays as it is; readers of the model see a ``TelemetryConfig``.
 """
 from __future__ import annotations
 
 import re
 from typing import Any, Mapping, Sequence
+
+from dataclasses import dataclass
 
 from hil.config.model import TelemetryConfig
 from hil.config.table import Table
@@ -19,14 +33,35 @@ from hil.errors import ConfigError
 from hil.wire.session import check_tls, listens_to_every_interface, parse_endpoint, read_login
 
 
-def read_telemetry(path: str, tel: Table) -> TelemetryConfig:
+#: the most events ``telemetry.event_history`` may keep
+MAX_EVENT_HISTORY = 10_000
+
+
+@dataclass(frozen=True)
+class TelemetrySettings(TelemetryConfig):
+    """``[telemetry]`` with the live view's rate and the late joiners' history."""
+
+    #: samples per second of sample time published live (zenoh, Foxglove); the file keeps all
+    live_rate_hz: float = 1000.0
+    #: events kept for late joiners, answered in ``hil/<rig>/info``
+    event_history: int = 100
+    #: sample time per recording part, s (``hil.telemetry.split``); None: one file
+    split_every_s: float | None = None
+
+
+def read_telemetry(path: str, tel: Table) -> TelemetrySettings:
     """``[telemetry]``, every endpoint checked for its form (nothing is opened).
 
     Raises:
-        ConfigError: an endpoint of the wrong form, or a plain listen on every interface without
-            ``telemetry.allow_plain_listen_any``.
+        ConfigError: an endpoint of the wrong form, a plain listen on every interface without
+            ``telemetry.allow_plain_listen_any``, a ``live_rate_hz`` that is not a positive number of
+            Hz (at most 1 MHz), an ``event_history`` outside [0, 10000] or a ``split_every_s`` other than 0
+            or in [1, 1e6] s.
     """
-    telemetry = TelemetryConfig(
+    telemetry = TelemetrySettings(
+        live_rate_hz=tel.number("live_rate_hz", 1000.0, 0.0, 1e6, lo_open=True),
+        event_history=tel.integer("event_history", 100, 0, MAX_EVENT_HISTORY),
+        split_every_s=_split_every_s(path, tel),
         enabled=tel.boolean("enabled", True),
         listen=tel.strings("listen", ["tcp/127.0.0.1:7447"]),
         connect=tel.strings("connect", []),
@@ -44,6 +79,15 @@ def read_telemetry(path: str, tel: Table) -> TelemetryConfig:
     check_listen(path, "telemetry.listen", telemetry.listen, telemetry.tls, telemetry.allow_plain_listen_any)
     tel.done()
     return telemetry
+
+
+def _split_every_s(path: str, tel: Table) -> float | None:
+    """``telemetry.split_every_s``: 0 (the default) records one file; else at least 1 s."""
+    v = tel.number("split_every_s", 0.0, 0.0, 1e6)
+    if 0.0 < v < 1.0:
+        raise ConfigError(path, "telemetry.split_every_s", v, "0 (one file) or at least 1 s (the recorder's flush "
+                                                              "period: a shorter part would be mostly header and summary)")
+    return v or None
 
 
 def check_listen(path: str, key: str, listen: Sequence[str], tls: Mapping[str, Any], allow_plain_any: bool) -> None:

@@ -23,8 +23,10 @@ command's refusal also becomes its own ``command`` event (rate-limited).
 
 Decisions taken here:
 
-* The public info is ``rig``, ``controller``, ``controllers``, ``rate_hz``, ``lockstep`` and
-  ``state`` (the live state is on ``hil/<rig>/state`` for anyone anyway) with ``run_id`` and
+* The public info is ``rig``, ``controller``, ``controllers``, ``rate_hz``, ``lockstep``,
+  ``state`` and the recent ``events`` with ``events_seen`` (the live state and the events are on
+  ``hil/<rig>/state`` and ``hil/<rig>/event`` for anyone anyway; a late ``hil watch`` needs
+  them) with ``run_id`` and
   ``run_mac``: what ``hil watch`` and a ``hil cmd`` need to find and verify the rig. The config
   text and path, the device URLs, the versions and the PIDs are for token holders (issue 17,
   Low 18): they map the lab's network and processes for an attacker.
@@ -61,7 +63,7 @@ log = logging.getLogger(__name__)
 TOKEN_REFUSAL = ("refused: this command is not signed with this rig's token (hil cmd finds the "
                  "token in {dir} when run by a member of the daemon's group, or pass --token-file)")
 """The answer to a command whose MAC does not verify; ``{dir}`` says where the token is."""
-PUBLIC_INFO_KEYS = ("rig", "controller", "controllers", "rate_hz", "lockstep", "state")
+PUBLIC_INFO_KEYS = ("rig", "controller", "controllers", "rate_hz", "lockstep", "state", "events", "events_seen")
 """What ``hil/<rig>/info`` shows anyone; a signed ``info`` request gets everything."""
 QUEUE_DEPTH = 64
 """Queries waiting for the worker; more are dropped unanswered (counted ``overloaded``)."""

@@ -149,7 +149,11 @@ class DataIndex:
     first_log_time: int | None = None
     last_log_time: int | None = None
     header: Header | None = None
-    _chunks: list[_ChunkEntry] = field(default_factory=list)
+    chunk_count: int = 0
+    # The finished chunks' ChunkIndex records, serialized (about 90 bytes a chunk, as the
+    # summary holds them): a list of ChunkIndex objects cost 700 bytes a chunk in memory.
+    _chunk_records: bytearray = field(default_factory=bytearray)
+    _open_chunk: _ChunkEntry | None = None   # the last chunk, its message indexes still coming
     _metadata: list[MetadataIndex] = field(default_factory=list)
     _attachments: list[AttachmentIndex] = field(default_factory=list)
     _after_chunk: bool = False   # only message indexes since the last chunk
@@ -213,6 +217,8 @@ class DataIndex:
             self.header = Header.read(_stream(body))
             return
         after_chunk, self._after_chunk = self._after_chunk, False
+        if not (after_chunk and opcode == Opcode.MESSAGE_INDEX):
+            self._seal_chunk()
         if opcode == Opcode.CHUNK:
             self._add_chunk(offset, body)
             self._after_chunk = True
@@ -220,8 +226,8 @@ class DataIndex:
             channel_id, size = _MESSAGE_INDEX_HEAD.unpack_from(body)
             if size % 16 or _MESSAGE_INDEX_HEAD.size + size != len(body):
                 raise _BadRecord(f"message index of {size} bytes in a {len(body)}-byte record")
-            if after_chunk:
-                entry = self._chunks[-1]
+            if after_chunk and self._open_chunk is not None:
+                entry = self._open_chunk
                 entry.index.message_index_offsets.setdefault(channel_id, offset)
                 entry.index.message_index_length += _RECORD.size + len(body)
                 if entry.channels is None:
@@ -281,7 +287,8 @@ class DataIndex:
             message_index_length=0, compression=compression, compressed_size=dlen,
             uncompressed_size=size)
         if self.trust_chunks:
-            self._chunks.append(_ChunkEntry(index, None))
+            self._open_chunk = _ChunkEntry(index, None)
+            self.chunk_count += 1
             self.first_log_time = start if self.first_log_time is None else min(
                 self.first_log_time, start)
             self.last_log_time = stop if self.last_log_time is None else max(
@@ -314,7 +321,26 @@ class DataIndex:
                     self.first_log_time, t)
                 self.last_log_time = t if self.last_log_time is None else max(
                     self.last_log_time, t)
-        self._chunks.append(_ChunkEntry(index, frozenset(channels)))
+        self._open_chunk = _ChunkEntry(index, frozenset(channels))
+        self.chunk_count += 1
+
+    @staticmethod
+    def _chunk_record(entry: _ChunkEntry) -> bytes:
+        ci = entry.index
+        if entry.channels is not None and set(ci.message_index_offsets) != entry.channels:
+            # Message indexes missing or torn: an index naming only some of the chunk's
+            # channels would make topic-filtered readers skip it, so name none (readers
+            # then open the chunk whatever the topic).
+            ci = dataclasses.replace(ci, message_index_offsets={}, message_index_length=0)
+        out = RecordBuilder()
+        ci.write(out)
+        return out.end()
+
+    def _seal_chunk(self) -> None:
+        """The open chunk's message indexes are complete: keep its index record, serialized."""
+        if self._open_chunk is not None:
+            self._chunk_records += self._chunk_record(self._open_chunk)
+            self._open_chunk = None
 
     @staticmethod
     def _decompress(compression: str, data: memoryview, size: int) -> bytes:
@@ -356,21 +382,17 @@ class DataIndex:
         group(Opcode.CHANNEL, list(self.channels.values()))
         group(Opcode.STATISTICS, [Statistics(
             attachment_count=len(self._attachments), channel_count=len(self.channels),
-            channel_message_counts=dict(self.message_counts), chunk_count=len(self._chunks),
+            channel_message_counts=dict(self.message_counts), chunk_count=self.chunk_count,
             message_count=self.message_count,
             message_end_time=self.last_log_time or 0,
             message_start_time=self.first_log_time or 0,
             metadata_count=len(self._metadata), schema_count=len(self.schemas))])
-        chunk_indexes = []
-        for entry in self._chunks:
-            ci = entry.index
-            if entry.channels is not None and set(ci.message_index_offsets) != entry.channels:
-                # Message indexes missing or torn: an index naming only some of the chunk's
-                # channels would make topic-filtered readers skip it, so name none (readers
-                # then open the chunk whatever the topic).
-                ci = dataclasses.replace(ci, message_index_offsets={}, message_index_length=0)
-            chunk_indexes.append(ci)
-        group(Opcode.CHUNK_INDEX, chunk_indexes)
+        records = bytes(self._chunk_records)
+        if self._open_chunk is not None:   # not sealed here: feeding may still go on
+            records += self._chunk_record(self._open_chunk)
+        if records:
+            offsets.append(SummaryOffset(Opcode.CHUNK_INDEX, summary_start + summary.count, len(records)))
+            summary.write(records)
         group(Opcode.ATTACHMENT_INDEX, list(self._attachments))
         group(Opcode.METADATA_INDEX, list(self._metadata))
         offset_start = summary_start + summary.count

@@ -18,7 +18,9 @@ Log times are ``t0_ns + round(t * 1e9)`` for samples (``t`` is the sample's firs
 
 Crash safety: the chunk in progress is finalized, written and fsynced (``fdatasync``) every
 ``FLUSH_PERIOD_S`` of sample time, so a killed run or a power loss loses at most about one
-second of samples; :func:`read_messages` reads such a file (no summary, possibly a torn last
+second of samples (in lockstep, ``sync_flushes=False``, the chunks are written at the same
+points but synced only when the file is finished: a killed process still loses at most one
+second, a power loss may lose the page cache, and the run can be repeated with ``hil rerun``); :func:`read_messages` reads such a file (no summary, possibly a torn last
 record) up to its last complete chunk, and ``hil recover`` (:mod:`hil.telemetry.mcap_index`) finishes it.
 
 Files are created exclusively: a recording is never overwritten.
@@ -38,6 +40,13 @@ Decisions taken here (issue 10, lockstep speed):
 * A sample's JSON is the sample schema's (``hil.wire.schema.RowEncoder``: one orjson dump of the
   row into a per-run template); orjson is a dependency for it. Messages and events stay on
   ``json`` (a handful a second).
+* The summary is written from the recorder's own :class:`~hil.telemetry.mcap_index.DataIndex`
+  (the failure path's and ``hil recover``'s), not by ``Writer.finish``: the writer keeps every
+  chunk's index as Python objects (about 700 bytes a chunk, and a chunk is flushed every second:
+  with the DataIndex's own list, 1.4 kB a recorded second, 5 MB an hour), while the DataIndex
+  keeps them serialized, as the summary holds them (about 90 bytes a chunk). The writer's list
+  is emptied after each flush (a private attribute, checked: a release that renamed it keeps
+  its list, and the file is the same either way). Issue 18 item 4.
 * The samples of one ``write_samples`` go into the chunk in one batch
   (``hil.telemetry.mcap_batch.BatchAppender``: the same bytes as ``Writer.add_message`` one by one, at a
   seventh of the cost: about 1 µs a message), or one by one where the installed mcap keeps its
@@ -117,6 +126,11 @@ class McapRecorder:
         controller: controller name, for the metadata record.
         fields: sample field names; ``fields[0]`` must be ``"t"`` (sample time in s).
         metadata: extra string pairs for the metadata record.
+        rerun: what decides the run (metadata ``hil.rerun`` and the rig attachment), or empty.
+        sync_flushes: fdatasync every periodic flush (real time: a power loss loses at most
+            ``FLUSH_PERIOD_S``). False (lockstep) writes the chunks without syncing them and
+            syncs once when the file is finished: a lockstep run is rerunnable, so the sync's
+            durability buys nothing while it costs the loop's thread.
 
     Attributes:
         failure: None while recording; once writing the file failed (disk full, file too
@@ -134,8 +148,10 @@ class McapRecorder:
     """
 
     def __init__(self, path: str, *, rig: str, controller: str, fields: Sequence[str],
-                 metadata: Mapping[str, str] = _EMPTY, rerun: Mapping[str, Any] = _EMPTY) -> None:
+                 metadata: Mapping[str, str] = _EMPTY, rerun: Mapping[str, Any] = _EMPTY,
+                 sync_flushes: bool = True) -> None:
         self._rows = RowEncoder(fields)
+        self._sync_flushes = sync_flushes
         fields = self._rows.fields
         self.path = path
         self.fields = fields
@@ -163,8 +179,9 @@ class McapRecorder:
             self._start(rig, controller, metadata)
             if rerun:
                 self._rerun(rerun)
-            self._commit()
-            _fsync_dir(path)
+            self._commit(sync=sync_flushes)
+            if sync_flushes:
+                _fsync_dir(path)
         except OSError as err:
             self._file.close()
             os.unlink(path)  # created exclusively just now: it holds nothing of anybody's
@@ -213,8 +230,12 @@ class McapRecorder:
         meta.update({str(k): str(v) for k, v in metadata.items()})
         self._writer.add_metadata("hil", meta)
 
-    def _commit(self) -> None:
+    def _commit(self, sync: bool = True) -> None:
         """Write what the mcap Writer produced since the last commit, then fdatasync it.
+
+        Args:
+            sync: fdatasync after the write (False: the page cache holds it until a later
+                sync; the lockstep flushes).
 
         Called only at record boundaries (after ``Writer.flush()`` or ``finish()``), so on
         success the file ends with a complete record and ``self._index.end`` is that offset.
@@ -231,11 +252,19 @@ class McapRecorder:
                 # pwrite at explicit offsets: a short write (EFBIG at the limit) is resumed
                 # exactly, and nothing depends on the file position after a failure.
                 done += os.pwrite(self._fd, view[done:], self._index.end + done)
-        _datasync(self._fd)
+        if sync:
+            _datasync(self._fd)
         if data:
             # Indexed only once durable: after a failed sync the last durable chunk is the
             # one the failure path cuts back to.
             self._index.feed(data, self._index.end)
+
+    def _drop_writer_chunk_indexes(self) -> None:
+        """Empty the mcap writer's list of chunk indexes (700 bytes a chunk, a chunk a second,
+        for ever): the recorder writes the summary from its own compact index."""
+        kept = getattr(self._writer, "_Writer__chunk_indices", None)
+        if isinstance(kept, list):
+            kept.clear()
 
     def _fail(self, err: OSError, doing: str) -> None:
         """Stop recording: finish the file at its last complete chunk, set ``failure``."""
@@ -320,9 +349,11 @@ class McapRecorder:
             self._flush_at_s = t + FLUSH_PERIOD_S
             try:
                 self._writer.flush()
-                self._commit()
+                self._commit(sync=self._sync_flushes)
             except OSError as err:
                 self._fail(err, "writing a chunk")
+            else:
+                self._drop_writer_chunk_indexes()
 
     def _write_json(self, channel: int, d: Mapping[str, Any], log_time_ns: int) -> None:
         # Messages only reach the in-memory chunk here (the file is written at the flush
@@ -373,9 +404,15 @@ class McapRecorder:
             # The last chunk first, committed on its own: if the summary then does not fit,
             # the failure path still keeps the chunk.
             self._writer.flush()
-            self._commit()
-            self._writer.finish()
-            self._commit()
+            self._commit(sync=self._sync_flushes)
+            # the summary from the recorder's own index (the writer's chunk indexes were dropped)
+            tail = self._index.finish_bytes()
+            done = 0
+            while done < len(tail):
+                done += os.pwrite(self._fd, tail[done:], self._index.end + done)
+            _datasync(self._fd)  # always: a finished file is durable (this syncs every chunk)
+            if not self._sync_flushes:
+                _fsync_dir(self.path)  # the new entry, synced at the start in real time
         except OSError as err:
             self._fail(err, "finishing the file")
         finally:

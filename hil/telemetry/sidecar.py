@@ -4,12 +4,14 @@ In real time it is its own process (:func:`run_sidecar`), so the control loop st
 busy Python thread of its process; in lockstep the runtime calls :meth:`Sidecar.drain`
 synchronously every few hundred ticks. Either way the same object does the work:
 
-- every sample goes to the MCAP ``/telemetry`` channel and, in batches of at most
-  ``MAX_ROWS_PER_BATCH``, to ``hil/<rig>/telemetry``;
+- every sample goes to the MCAP ``/telemetry`` channel and, at most ``live_rate_hz`` a second
+  of sample time (``hil.telemetry.live``) in batches of at most ``MAX_ROWS_PER_BATCH``, to
+  ``hil/<rig>/telemetry`` and the Foxglove view;
 - about ``state_hz`` times per second of *sample* time (so lockstep behaves like real time)
   a snapshot of the sample goes to ``hil/<rig>/state``;
 - ``MSG_STATS`` / ``MSG_EVENT`` messages (JSON objects) go to ``/stats`` / ``/event`` and to
-  ``hil/<rig>/stats`` / ``hil/<rig>/event``. Their log time is their own ``"t"`` (s of sample
+  ``hil/<rig>/stats`` / ``hil/<rig>/event``; the last ``event_history`` events are kept and
+  answered in ``hil/<rig>/info`` for viewers that join late. Their log time is their own ``"t"`` (s of sample
   time) when they carry one, else the time of the newest sample drained so far;
 - when a ring has refused pushes since the last drain, a ``telemetry_dropped`` event says how
   many, so a recording with holes says so itself;
@@ -51,9 +53,11 @@ from typing import Any
 
 from hil.telemetry.command_server import CommandServer
 from hil.telemetry.foxglove_view import FoxgloveView
+from hil.telemetry.live import Decimator, EventHistory
 from hil.telemetry.publisher import TelemetryPublisher
 from hil.telemetry.recorder import McapRecorder
 from hil.telemetry.sidecar_config import SidecarConfig
+from hil.telemetry.split import SplitRecorder
 from hil.wire.commands import COMMAND_RING_CAPACITY, COMMAND_SLOT_SIZE
 from hil.wire.ring import MSG_EVENT, MSG_STATS, MessageRing, SampleRing
 from hil.wire.schema import EVENT_TOPIC, STATE_FIELDS, STATS_TOPIC, TELEMETRY_TOPIC, encode_json, number_texts
@@ -123,12 +127,14 @@ class Sidecar:
         self._closed = False
         self._last_t = 0.0
         self._state_throttle = StateThrottle(1.0 / cfg.state_hz)
+        self._live = Decimator(cfg.live_rate_hz)
+        self._history = EventHistory(cfg.event_history)
         self._state_idx = tuple(cfg.fields.index(f) for f in STATE_FIELDS)
         self._dropped_seen = [0, 0]
         # sample time 0 on the wall clock: the config's estimate until the run's "info" event
         # (pushed just before the loop's first tick) gives the real one
         self._t0_ns = cfg.t0_epoch_ns
-        self._recorder: McapRecorder | None = None
+        self._recorder: McapRecorder | SplitRecorder | None = None
         self._publisher: TelemetryPublisher | None = None
         self._server: CommandServer | None = None
         self._view: FoxgloveView | None = None
@@ -142,10 +148,15 @@ class Sidecar:
             self._messages = MessageRing.attach(cfg.message_ring, cfg.message_capacity,
                                                 cfg.message_slot_size)
             if cfg.record_path is not None:
-                self._recorder = McapRecorder(
-                    cfg.record_path, rig=cfg.rig, controller=cfg.controller, fields=cfg.fields,
-                    metadata={"mode_names": json.dumps(list(cfg.mode_names)),
-                              "t0_epoch_ns": str(cfg.t0_epoch_ns)}, rerun=cfg.rerun)
+                meta = {"mode_names": json.dumps(list(cfg.mode_names)), "t0_epoch_ns": str(cfg.t0_epoch_ns)}
+                if cfg.split_every_s is not None:
+                    self._recorder = SplitRecorder(
+                        cfg.record_path, split_every_s=cfg.split_every_s, rig=cfg.rig, controller=cfg.controller,
+                        fields=cfg.fields, metadata=meta, rerun=cfg.rerun, sync_flushes=cfg.sync_flushes)
+                else:
+                    self._recorder = McapRecorder(
+                        cfg.record_path, rig=cfg.rig, controller=cfg.controller, fields=cfg.fields,
+                        metadata=meta, rerun=cfg.rerun, sync_flushes=cfg.sync_flushes)
             if cfg.telemetry_enabled:
                 self._publisher = TelemetryPublisher(cfg.rig, listen=cfg.listen, connect=cfg.connect,
                                                      tls=cfg.tls or None,
@@ -170,10 +181,13 @@ class Sidecar:
 
         Returns:
             ``cfg.info`` plus ``rig``, ``controller``, ``state`` (the latest
-            ``hil/<rig>/state`` snapshot, None before the first sample) and ``sidecar_pid``.
+            ``hil/<rig>/state`` snapshot, None before the first sample), ``events`` (the last
+            ``cfg.event_history`` events, oldest first, as published on ``hil/<rig>/event``),
+            ``events_seen`` (all events so far) and ``sidecar_pid``.
         """
         return {**self.cfg.info, "rig": self.cfg.rig, "controller": self._controller,
-                "state": self._latest_state, "sidecar_pid": os.getpid()}
+                "state": self._latest_state, "events": self._history.snapshot(),
+                "events_seen": self._history.seen, "sidecar_pid": os.getpid()}
 
     def report_event(self, event: Mapping[str, Any]) -> None:
         """Queue an event of the sidecar's own for the next drain (thread-safe).
@@ -214,13 +228,19 @@ class Sidecar:
                          self._view is not None and self._view.wants(TELEMETRY_TOPIC)))
             texts = [number_texts(r) for r in rows] if sinks > 1 else None
             self._record("write_samples", rows, self._t0_ns, texts)
-            if self._view is not None:
-                self._view.publish_samples(rows, self._t0_ns, texts)
+            # live viewers get the decimated stream, the file every sample
+            keep = self._live.pick(rows)
+            live_rows, live_texts = rows, texts
+            if len(keep) != len(rows):
+                live_rows = [rows[i] for i in keep]
+                live_texts = None if texts is None else [texts[i] for i in keep]
+            if self._view is not None and live_rows:
+                self._view.publish_samples(live_rows, self._t0_ns, live_texts)
             if self._publisher is not None:
-                for k in range(0, len(rows), MAX_ROWS_PER_BATCH):
+                for k in range(0, len(live_rows), MAX_ROWS_PER_BATCH):
                     end = k + MAX_ROWS_PER_BATCH
-                    self._publisher.publish_samples(self.cfg.fields, rows[k:end],
-                                                    None if texts is None else texts[k:end])
+                    self._publisher.publish_samples(self.cfg.fields, live_rows[k:end],
+                                                    None if live_texts is None else live_texts[k:end])
                 for row in self._state_throttle.due(rows):
                     self._publisher.publish_state(self.state_of(row))
             self._last_t = rows[-1][0]
@@ -286,6 +306,7 @@ class Sidecar:
                 self._publisher.publish_stats(d)
         else:
             self._follow_controller(d)
+            self._history.add(d)
             self._record("write_event", d, log_time_ns)
             self._show(EVENT_TOPIC, d, log_time_ns)
             if self._publisher is not None:
@@ -331,6 +352,7 @@ class Sidecar:
         # handler writes this to stderr, which is the journal under systemd
         log.error("hil: sidecar: %s; telemetry goes on", failure)
         stopped = {"t": self._last_t, "kind": "recording_stopped", "reason": failure}
+        self._history.add(stopped)
         if self._publisher is not None:
             self._publisher.publish_event(stopped)
         self._show(EVENT_TOPIC, stopped, self._log_time_ns(self._last_t))

@@ -11,6 +11,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from hil.telemetry.live import DEFAULT_EVENT_HISTORY, DEFAULT_LIVE_RATE_HZ
 from hil.wire.schema import STATE_FIELDS
 
 
@@ -43,6 +44,12 @@ class SidecarConfig:
         tls: zenoh TLS settings (``hil.wire.session.TLS_KEYS``), empty for none.
         reply_timeout_s: how long the loop has to answer a command.
         foxglove: ``host:port`` the live Foxglove WebSocket view listens on, or None (off).
+        sync_flushes: fdatasync the recording at every periodic flush (real time); False in
+            lockstep, where only the finished file is synced (``McapRecorder``).
+        live_rate_hz: samples per second of sample time published live (zenoh, Foxglove);
+            None publishes every sample. The recording keeps every sample either way.
+        event_history: events kept for late joiners, answered in ``hil/<rig>/info``.
+        split_every_s: sample time per recording part (``hil.telemetry.split``), None: one file.
     """
 
     rig: str
@@ -72,6 +79,10 @@ class SidecarConfig:
     foxglove: str | None = None
     #: what decides the run (``hil.telemetry.provenance.rerun_record``): recorded as metadata and an attachment
     rerun: Mapping[str, Any] = field(default_factory=dict)
+    sync_flushes: bool = True
+    live_rate_hz: float | None = None
+    event_history: int = DEFAULT_EVENT_HISTORY
+    split_every_s: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("fields", "mode_names", "listen", "connect"):
@@ -111,3 +122,26 @@ class SidecarConfig:
         if not (self.reply_timeout_s > 0 and math.isfinite(self.reply_timeout_s)):
             raise ValueError(f"SidecarConfig.reply_timeout_s = {self.reply_timeout_s!r}: "
                              "expected > 0")
+        if self.live_rate_hz is not None and not (self.live_rate_hz > 0 and math.isfinite(self.live_rate_hz)):
+            raise ValueError(f"SidecarConfig.live_rate_hz = {self.live_rate_hz!r}: expected > 0 or None")
+        if self.split_every_s is not None and not (self.split_every_s > 0 and math.isfinite(self.split_every_s)):
+            raise ValueError(f"SidecarConfig.split_every_s = {self.split_every_s!r}: expected > 0 s or None")
+        if isinstance(self.event_history, bool) or not isinstance(self.event_history, int) or self.event_history < 0:
+            raise ValueError(f"SidecarConfig.event_history = {self.event_history!r}: expected an integer >= 0")
+
+
+def sidecar_options(telemetry: Any, *, lockstep: bool) -> dict[str, Any]:
+    """The recording and live-view fields of a :class:`SidecarConfig` from a rig's ``[telemetry]``.
+
+    Args:
+        telemetry: the rig's telemetry config (``hil.config.telemetry.TelemetrySettings``; a
+            plain ``TelemetryConfig`` gets the defaults).
+        lockstep: whether the run is lockstep (then the periodic flushes are not synced).
+
+    Returns:
+        ``sync_flushes``, ``live_rate_hz``, ``event_history`` and ``split_every_s`` keyword arguments.
+    """
+    return {"sync_flushes": not lockstep,
+            "live_rate_hz": getattr(telemetry, "live_rate_hz", DEFAULT_LIVE_RATE_HZ),
+            "event_history": getattr(telemetry, "event_history", DEFAULT_EVENT_HISTORY),
+            "split_every_s": getattr(telemetry, "split_every_s", None)}

@@ -22,6 +22,10 @@ Decisions taken here:
 * Every rerun is bounded by the recorded run: a scripted ``stop`` one period after its last
   recorded sample (an identical rerun ends before it; a changed one retracts from there, within
   the retract's own time limit). A rerun of a recording without samples needs a duration.
+* A split recording (``[telemetry] split_every_s``, ``hil.telemetry.split``) is rerun from its
+  first part, or from any part (the first is found by the parts' ``split_first``); the commands
+  and the run's end are read from every part, in order. The rerun is split the same way (the
+  key is in the recorded rig), its parts named after the rerun's path.
 * ``duration_s`` in the metadata must be null or a finite number of seconds in (0,
   ``MAX_RERUN_DURATION_S``]: NaN, infinities, 1e12, strings are refused naming the key.
 """
@@ -123,6 +127,14 @@ def rerun(path: str, *, record_path: str | None = None, sets: Sequence[str] = ()
     from hil.launch import run
     from sim_devices.faults import parse_fault
 
+    from hil.telemetry.split import recording_parts, split_meta
+
+    first = recording_parts(path)[0]  # a split recording: its first part, wherever it was given
+    meta = split_meta(first) or {}
+    if meta.get("split_part", "1") != "1":
+        raise RerunError(f"{path}: a part of a split recording whose first part {meta.get('split_first')!r} is "
+                         "missing beside it (it holds the run's start and its first commands)")
+    path = first
     record, text = read_rerun(path)
     if not record.get("lockstep"):
         raise RerunError(f"{path}: a real-time run: nothing repeats it bit for bit (run its rig with hil run instead)")
@@ -158,12 +170,15 @@ def recorded_commands(path: str | Path) -> tuple[tuple[float, str, list[str]], .
     from hil.wire.schema import EVENT_TOPIC
     from mcap.reader import make_reader
 
+    from hil.telemetry.split import recording_parts
+
     out: list[tuple[float, str, list[str]]] = []
-    with open(path, "rb") as fh:
-        for _schema, _channel, message in make_reader(fh).iter_messages(topics=[EVENT_TOPIC]):
-            e = json.loads(message.data)
-            if e.get("kind") == "command" and e.get("by") in ("loop", "replay"):
-                out.append((float(e["t"]), str(e["verb"]), [str(a) for a in e.get("args", [])]))
+    for part in recording_parts(path):
+        with open(part, "rb") as fh:
+            for _schema, _channel, message in make_reader(fh).iter_messages(topics=[EVENT_TOPIC]):
+                e = json.loads(message.data)
+                if e.get("kind") == "command" and e.get("by") in ("loop", "replay"):
+                    out.append((float(e["t"]), str(e["verb"]), [str(a) for a in e.get("args", [])]))
     return tuple(out)
 
 
@@ -177,20 +192,23 @@ def recorded_end(path: str | Path) -> tuple[float | None, float | None]:
     from hil.wire.schema import EVENT_TOPIC, TELEMETRY_TOPIC
     from mcap.reader import make_reader
 
+    from hil.telemetry.split import recording_parts
+
     stop_t: float | None = None
     last: bytes | None = None
-    with open(path, "rb") as fh:
-        for _schema, channel, message in make_reader(fh).iter_messages(topics=[EVENT_TOPIC, TELEMETRY_TOPIC]):
-            if channel.topic == TELEMETRY_TOPIC:
-                last = message.data  # decoded once, at the end
-                continue
-            if stop_t is None:
-                try:
-                    e = json.loads(message.data)
-                except ValueError as err:
-                    raise RerunError(f"{path}: an event is not JSON ({err})") from None
-                if isinstance(e, dict) and e.get("kind") in ("mode", "hold_released") and e.get("why") == STOP_WHY:
-                    stop_t = _loop_time(path, e.get("t"))
+    for part in recording_parts(path):
+        with open(part, "rb") as fh:
+            for _schema, channel, message in make_reader(fh).iter_messages(topics=[EVENT_TOPIC, TELEMETRY_TOPIC]):
+                if channel.topic == TELEMETRY_TOPIC:
+                    last = message.data  # decoded once, at the end
+                    continue
+                if stop_t is None:
+                    try:
+                        e = json.loads(message.data)
+                    except ValueError as err:
+                        raise RerunError(f"{part}: an event is not JSON ({err})") from None
+                    if isinstance(e, dict) and e.get("kind") in ("mode", "hold_released") and e.get("why") == STOP_WHY:
+                        stop_t = _loop_time(part, e.get("t"))
     if last is None:
         return stop_t, None
     try:

@@ -39,6 +39,14 @@ Decisions taken here:
       below it and visible again, auto-wrap back on and attributes reset.
     - ``render`` takes an optional ``now`` (monotonic s) so it stays pure in tests; None reads
       the clock.
+    - Positions (x, x_cmd) are shown in mm with four decimals (0.1 µm): the rigs' travel is
+      millimetres (seed 003's microscale contact is tens of µm, still four significant digits).
+    - A late joiner (issue 20, item 8): the view asks ``hil/<rig>/info`` when it starts, again
+      every :data:`INFO_RETRY_S` until a rig answers, and whenever a new run is seen. The answer
+      carries the latest state (taken only before any live state arrived) and the rig's recent
+      events, which are merged in before the live ones; an event already received live (the
+      same JSON object) is not shown twice. The query never blocks the redraw: its replies are
+      polled like the subscribers.
 """
 from __future__ import annotations
 
@@ -48,35 +56,33 @@ import os
 import sys
 import threading
 import time
-from collections import deque
 from collections.abc import Mapping, Sequence
 from typing import Any, TextIO
 
 import zenoh
 
-from hil.runtime.modes import MODE_NAMES
 from hil.telemetry.publisher import zenoh_config
-from hil.wire.keys import EVENT_KEY, STATE_KEY, STATS_KEY
+from hil.tools.watch_panel import (EVENTS_SHOWN, HISTORY_MAX, STALE_S, Panel, _finite, _mm, _num,  # noqa: F401
+                                   mode_name)
+from hil.wire.keys import EVENT_KEY, INFO_KEY, STATE_KEY, STATS_KEY
 
 NO_DATA_TIMEOUT_S = 3.0
 """Wall time without any message before the view says nothing is arriving."""
-STALE_S = 2.0
-"""Wall time without a state message after which the view says it is waiting for the rig."""
 REDRAW_PERIOD_S = 0.1
 """Wall time between polls of the subscribers (and terminal redraws): at most 10 Hz."""
 PLAIN_LINE_PERIOD_S = 1.0
 """Wall time between status lines when the output is not a terminal."""
-EVENTS_SHOWN = 5
-"""Most recent events kept on the panel."""
 SPARK_WINDOW_S = 10.0
 """Sample time covered by the force sparkline, s."""
-HISTORY_MAX = 4096
-"""Most (t, f, fd) states kept for the sparkline (10 s at 30 Hz is 300; lockstep is faster)."""
 SPARK_CHARS = "▁▂▃▄▅▆▇█"
 DEFAULT_SIZE = (80, 24)
 """Terminal size (columns, lines) used when the terminal reports none."""
 RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
 """zenoh ``connect/retry`` of the viewer's session."""
+INFO_RETRY_S = 1.0
+"""Wall time between ``info`` queries until a rig answers one."""
+INFO_TIMEOUT_S = 2.0
+"""How long one ``info`` query waits for its answer, s."""
 
 _HOME = "\x1b[H"
 _CLEAR_EOL = "\x1b[K"
@@ -84,146 +90,6 @@ _CLEAR_EOS = "\x1b[J"
 _CLEAR_LINE = "\x1b[2K"
 _SETUP = "\x1b[?25l\x1b[?7l\x1b[H\x1b[2J"      # hide cursor, no auto-wrap, clear screen
 _RESTORE = "\x1b[0m\x1b[?7h\x1b[?25h"          # attributes, auto-wrap, cursor back
-
-
-def _finite(v: Any) -> float | None:
-    if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
-        return float(v)
-    return None
-
-
-def _num(v: Any, fmt: str) -> str:
-    x = _finite(v)
-    if x is None:
-        return "—"
-    return format(int(x) if fmt == "d" else x, fmt)
-
-
-def mode_name(mode: Any) -> str:
-    """A mode for display.
-
-    Args:
-        mode: a mode name, a mode index (as in a sample's ``mode`` field), or anything else.
-
-    Returns:
-        The name; "—" for None, NaN or an index out of range.
-    """
-    if isinstance(mode, str):
-        return mode
-    x = _finite(mode)
-    if x is None or x != int(x) or not 0 <= int(x) < len(MODE_NAMES):
-        return "—"
-    return MODE_NAMES[int(x)]
-
-
-class Panel:
-    """What the view shows (the model), fed with decoded messages.
-
-    Args:
-        rig: rig name, for the title.
-        stale_s: wall time without state after which the rig counts as gone, s.
-    """
-
-    def __init__(self, rig: str, stale_s: float = STALE_S) -> None:
-        self.rig = rig
-        self.stale_s = stale_s
-        self.state: Mapping[str, Any] | None = None
-        self.stats: Mapping[str, Any] | None = None
-        self.events: deque[Mapping[str, Any]] = deque(maxlen=EVENTS_SHOWN)
-        self.unprinted_events: list[Mapping[str, Any]] = []
-        self.history: deque[tuple[float, float | None, float | None]] = deque(
-            maxlen=HISTORY_MAX)
-        self.received = 0
-        self.last_state_at: float | None = None
-        """Monotonic wall time of the last state, s; None before the first."""
-        self.runs = 0
-        """States that started a new run or followed a silence (1 after the first state)."""
-
-    def on_state(self, d: Mapping[str, Any], now: float | None = None) -> None:
-        """Take a ``hil/<rig>/state`` object.
-
-        Args:
-            d: the decoded payload.
-            now: monotonic wall time it arrived, s (None: read the clock).
-        """
-        now = time.monotonic() if now is None else now
-        t = _finite(d.get("t"))
-        last_t = self.history[-1][0] if self.history else None
-        if (self.last_state_at is None or not self.live(now)
-                or (t is not None and last_t is not None and t < last_t)):
-            self.history.clear()
-            self.runs += 1
-        if t is not None:
-            self.history.append((t, _finite(d.get("f")), _finite(d.get("fd"))))
-        self.state = d
-        self.last_state_at = now
-        self.received += 1
-
-    def on_stats(self, d: Mapping[str, Any], now: float | None = None) -> None:
-        """Take a ``hil/<rig>/stats`` object.
-
-        Args:
-            d: the decoded payload.
-            now: monotonic wall time it arrived, s (unused; for symmetry).
-        """
-        self.stats = d
-        self.received += 1
-
-    def on_event(self, d: Mapping[str, Any], now: float | None = None) -> None:
-        """Take a ``hil/<rig>/event`` object.
-
-        Args:
-            d: the decoded payload.
-            now: monotonic wall time it arrived, s (unused; for symmetry).
-        """
-        self.events.append(d)
-        self.unprinted_events.append(d)
-        self.received += 1
-
-    def live(self, now: float) -> bool:
-        """Whether state arrived within ``stale_s`` of ``now``.
-
-        Args:
-            now: monotonic wall time, s.
-
-        Returns:
-            True if the rig counts as running.
-        """
-        return self.last_state_at is not None and now - self.last_state_at <= self.stale_s
-
-    def state_line(self) -> str:
-        """One line: controller, mode, contact, t, f, fd, x, x_cmd."""
-        s = self.state or {}
-        contact = s.get("contact")
-        return (f"hil/{self.rig}  controller {s.get('controller', '—')}  mode "
-                f"{mode_name(s.get('mode'))}  contact "
-                f"{'—' if contact is None else ('yes' if contact else 'no')}  "
-                f"t {_num(s.get('t'), '.3f')} s  f {_num(s.get('f'), '.3f')} N  "
-                f"fd {_num(s.get('fd'), '.3f')} N  x {_num(s.get('x'), '.6f')} m  "
-                f"x_cmd {_num(s.get('x_cmd'), '.6f')} m")
-
-    def stats_line(self) -> str:
-        """One line: loop ticks, misses and lateness percentiles."""
-        st = self.stats or {}
-        lat = st.get("lateness_us")
-        lat = lat if isinstance(lat, Mapping) else {}
-        return (f"loop  ticks {_num(st.get('ticks'), 'd')}  misses "
-                f"{_num(st.get('misses'), 'd')}  lateness p50 {_num(lat.get('p50'), '.0f')}  "
-                f"p99 {_num(lat.get('p99'), '.0f')}  p99.9 {_num(lat.get('p999'), '.0f')}  "
-                f"max {_num(lat.get('max'), '.0f')} µs")
-
-    @staticmethod
-    def event_line(d: Mapping[str, Any]) -> str:
-        """One line for an event: its time, its kind, then the rest of its fields."""
-        rest = {k: v for k, v in d.items() if k not in ("t", "kind")}
-        return (f"event t {_num(d.get('t'), '.3f')} s  {d.get('kind', '?')}  "
-                f"{json.dumps(rest, separators=(',', ':'))}")
-
-    def lines(self) -> list[str]:
-        """The plain panel, always ``3 + EVENTS_SHOWN`` lines."""
-        events = [self.event_line(e) for e in self.events]
-        events += [""] * (EVENTS_SHOWN - len(events))
-        return [self.state_line(), self.stats_line(), "last events:", *events]
 
 
 def sparkline(values: Sequence[float | None], lo: float, hi: float) -> str:
@@ -338,7 +204,7 @@ def render(model: Panel, width: int, height: int, now: float | None = None,
         f"{'—' if contact is None else ('yes' if contact else 'no')}   "
         f"t {_num(s.get('t'), '.3f')} s",
         f"f {_num(s.get('f'), '.3f')} N   fd {_num(s.get('fd'), '.3f')} N   "
-        f"x {_num(s.get('x'), '.6f')} m   x_cmd {_num(s.get('x_cmd'), '.6f')} m",
+        f"x {_mm(s.get('x'))} mm   x_cmd {_mm(s.get('x_cmd'))} mm",
         f"loop  lateness p99 {_num(lat.get('p99'), '.0f')} µs   misses "
         f"{_num(st.get('misses'), 'd')}   ticks {_num(st.get('ticks'), 'd')}   "
         f"last state {age}",
@@ -376,6 +242,42 @@ def _drain(sub: Any, handle: Any, now: float) -> int:
             handle(d, now)
             n += 1
     return n
+
+
+class _InfoAsker:
+    """Asks ``hil/<rig>/info`` without blocking and hands the answers to the panel."""
+
+    def __init__(self, session: zenoh.Session, rig: str) -> None:
+        self._session = session
+        self._key = INFO_KEY.format(rig=rig)
+        self._pending: Any = None
+        self._asked_at: float | None = None
+        self._runs = 0
+
+    def poll(self, panel: Panel, now: float) -> None:
+        while self._pending is not None:
+            try:
+                reply = self._pending.try_recv()
+            except zenoh.ZError:  # every reply is in (or the query timed out): nothing more comes
+                self._pending = None
+                break
+            if reply is None:
+                break
+            ok = getattr(reply, "ok", None)
+            if ok is None:
+                continue  # an error reply: ask again later
+            try:
+                d = json.loads(ok.payload.to_bytes())
+            except ValueError:
+                continue
+            if isinstance(d, dict):
+                panel.on_info(d, now)
+                self._runs = panel.runs
+        answered = panel.info is not None and self._runs == panel.runs
+        if answered or (self._asked_at is not None and now - self._asked_at < INFO_RETRY_S):
+            return
+        self._asked_at = now
+        self._pending = self._session.get(self._key, timeout=INFO_TIMEOUT_S)
 
 
 def _size(out: TextIO) -> tuple[int, int]:
@@ -427,6 +329,7 @@ def watch(rig: str, *, connect: Sequence[str], duration_s: float | None = None,
         subs = [session.declare_subscriber(STATE_KEY.format(rig=rig)),
                 session.declare_subscriber(STATS_KEY.format(rig=rig)),
                 session.declare_subscriber(EVENT_KEY.format(rig=rig))]
+        asker = _InfoAsker(session, rig)
         start = time.monotonic()
         next_plain = start
         warned = False
@@ -440,6 +343,7 @@ def watch(rig: str, *, connect: Sequence[str], duration_s: float | None = None,
             _drain(subs[0], panel.on_state, now)
             _drain(subs[1], panel.on_stats, now)
             _drain(subs[2], panel.on_event, now)
+            asker.poll(panel, now)
             no_data = not panel.received and now - start >= no_data_timeout_s
             live = panel.live(now)
             if tty:
