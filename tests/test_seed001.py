@@ -72,7 +72,12 @@ def stroke_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[int
 def test_the_rig_loads_with_its_plant_controllers_and_motion_axes() -> None:
     cfg = _cfg(_dict())
     assert cfg.scenario["plant"] == "writing_board" and cfg.rate_hz == 1000.0
-    assert set(cfg.controllers) == {"adaptive_kalman", "impedance"} and cfg.controller == "adaptive_kalman"
+    assert set(cfg.controllers) == {"adaptive_kalman", "impedance", "fixed_reference"} and cfg.controller == "adaptive_kalman"
+    # issue 19: the paper's own baseline (eqs. 17-23) is what the ratio is taken against
+    assert cfg.bench is not None and cfg.bench.ratio_baseline == "fixed_reference" and cfg.bench.baseline == "impedance"
+    fr = cfg.controllers["fixed_reference"].params
+    assert (fr["m"], fr["b"], fr["k"]) == (1.0, 1000.0, 2.0e4)  # the method's own eq. 17 impedance
+    assert fr["surface_m"] == cfg.scenario["start_gap_m"] and fr["stiffness_N_per_m"] == cfg.scenario["stiffness_N_per_m"]
     assert [m.name for m in cfg.motion_axes] == ["u", "v"]
     # no tare: the runtime removes the scenario's tool weight (gravity_N) for the supervisor, the contact logic
     # and the baseline; the method takes the raw reading and removes the same weight itself (eqs. 2-3)

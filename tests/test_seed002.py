@@ -63,7 +63,7 @@ def test_profile_config_errors_name_the_key() -> None:
     sine = {"shape": "sine", "amplitude": 0.3, "wavelength_m": 0.02}
     assert_config_errors(RIG, [
         (_set("stiffness_profile", 0.3), "scenario.stiffness_profile", "expected a table"),
-        (_set("stiffness_profile", {"shape": "zigzag"}), "scenario.stiffness_profile.shape", "'sine', 'knots'"),
+        (_set("stiffness_profile", {"shape": "zigzag"}), "scenario.stiffness_profile.shape", "'sine', 'knots', 'compliance_sine'"),
         (_set("stiffness_profile", {**sine, "amplitude": 1.0}), "scenario.stiffness_profile.amplitude", "[0, 1)"),
         (_set("stiffness_profile", {**sine, "wavelength_m": 0.0}), "scenario.stiffness_profile.wavelength_m", "(0, inf)"),
         (_set("stiffness_profile", {**sine, "wavelenght_m": 0.02}), "scenario.stiffness_profile.wavelenght_m",

@@ -195,3 +195,30 @@ def test_config_errors_of_the_rig() -> None:
          "expected the force axis commanding an ethercat drive (CSP; device axis is a cia402)"),
     ]
     assert_config_errors(RIG, cases)
+
+
+def test_the_papers_fixed_reference_baseline_cannot_follow_the_target(runs, tmp_path: Path) -> None:
+    """Issue 19: the bench compared eq. 8 with a k = 0 impedance only; the paper argues it against
+    eq. 7 with a fixed x_r (Sec. II). On the 10 mm ramp the fixed reference's force falls by
+    k k_e delta / (k + k_e) as the target recedes, and the contact is lost; on the sine it stays on
+    with an error that follows the target's position, larger than the method's."""
+    cfg = load_config(RIG)
+    assert cfg.bench is not None and cfg.bench.ratio_baseline == "fixed_reference"
+    fr = cfg.controllers["fixed_reference"].params
+    mt = cfg.controllers["moving_target"].params
+    assert (fr["m"], fr["b"], fr["k"]) == (mt["m"], mt["b"], mt["k"])
+    ramp = _run(tmp_path, _cfg(RAMP, "fixed_reference"), "ramp-fixed")
+    assert ramp[0] == EXIT_FAULT and "contact lost" in ramp[1]
+    assert runs[("ramp", "moving_target")][0] == EXIT_OK
+    sine = _run(tmp_path, _cfg(SINE, "fixed_reference"), "sine-fixed")
+    assert sine[0] == EXIT_OK
+
+    def err(rec: Recording) -> float:
+        c = rec.columns
+        t = c["t"] - _task_t0(rec)
+        w = (t > 1.5) & (t < 3.5)
+        return float(np.max(np.abs(c["f_true"][w] - c["fd"][w])))
+
+    k, k_e, amp = fr["k"], cfg.scenario["stiffness_N_per_m"], SINE["amplitude_m"]
+    assert err(sine[2]) > 0.5 * k * k_e * amp / (k + k_e)  # the quasi-static 1.8 N, less the impedance's lag
+    assert err(sine[2]) > err(runs[("sine", "moving_target")][2])

@@ -7,6 +7,13 @@ Decisions taken here:
 * **Improvement ratio** = baseline's error / method's error, per scenario, for max and RMS; the
   paper's ratio is printed beside it where the paper gives both max errors (seed 002, Table 1).
   "beats" means the method's max *and* RMS are below the baseline's.
+* The ratio is taken against the baseline the paper compares against (``[bench] paper_baseline``:
+  seeds 001 and 004's fixed-reference impedance), with the k = 0 ``baseline``'s ratio beside it
+  when they differ. A baseline that faulted has no figures, so the ratio against it is "-"
+  (not infinite: a fault is not a measure of how much better the method is); the method beats
+  it when the method itself did not fault, and the comparison says so with the fault's time.
+  ``--json`` carries the same ratios on each method's row (``max_ratio``, ``rms_ratio`` against
+  the paper's baseline; ``max_ratio_k0``, ``rms_ratio_k0`` against the k = 0 one), per seed.
 * Where the paper gives a figure for a row, the row shows it beside ours and its ratio
   (ours / paper); a rig's own ``[bench] notes`` say which assumption decides a difference. The
   report never judges a paper figure "reproduced" by a tolerance: it prints both.
@@ -88,14 +95,35 @@ def _version() -> str:
         return "unknown"
 
 
+def _fault_at(r: Mapping[str, Any]) -> float:
+    v = r.get("fault_at_s")
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan
+
+
+def row_ratios(rows: Sequence[dict[str, Any]], benches: Mapping[str, BenchConfig]) -> None:
+    """On each method row: ``max_ratio``, ``rms_ratio`` against the paper's baseline of the same
+    rig, scenario and seed, and ``max_ratio_k0``, ``rms_ratio_k0`` against the k = 0 one (NaN where
+    a baseline has no figures)."""
+    by = {(r["rig"], r["scenario"], r.get("seed"), r["controller"]): r for r in rows}
+    for r in rows:
+        b = benches[r["rig"]]
+        if r["controller"] != b.method:
+            continue
+        for suffix, name in (("", b.ratio_baseline), ("_k0", b.baseline)):
+            base = by.get((r["rig"], r["scenario"], r.get("seed"), name), {})
+            for fig in ("max", "rms"):
+                r[f"{fig}_ratio{suffix}"] = _ratio(base.get(f"{fig}_err_N"), r.get(f"{fig}_err_N"))
+
+
 def comparisons(rows: Sequence[Mapping[str, Any]], bench: BenchConfig) -> list[dict[str, Any]]:
-    """Per scenario of one rig: the method against the baseline, ours and the paper's."""
+    """Per scenario of one rig: the method against the paper's baseline (and the k = 0 one), ours and the paper's."""
     by = {(r["scenario"], r["controller"]): r for r in rows}
     out = []
     for scen in dict.fromkeys(r["scenario"] for r in rows):
-        base, meth = by.get((scen, bench.baseline)), by.get((scen, bench.method))
+        base, meth = by.get((scen, bench.ratio_baseline)), by.get((scen, bench.method))
         if base is None or meth is None:
             continue
+        k0 = by.get((scen, bench.baseline), {})
         pm, pb = meth.get("paper", {}).get("max_err_N"), base.get("paper", {}).get("max_err_N")
         out.append({
             "scenario": scen,
@@ -104,6 +132,10 @@ def comparisons(rows: Sequence[Mapping[str, Any]], bench: BenchConfig) -> list[d
             "paper_max_ratio": _ratio(pb, pm),
             # with several seeds: only when the method's worst seed beats the baseline's best (hil.benchmark.spread)
             "beats": beats(base, meth, "max_err_N") and beats(base, meth, "rms_err_N"),
+            "max_ratio_k0": _ratio(k0.get("max_err_N"), meth["max_err_N"]),
+            "rms_ratio_k0": _ratio(k0.get("rms_err_N"), meth["rms_err_N"]),
+            "beats_k0": bool(k0) and beats(k0, meth, "max_err_N") and beats(k0, meth, "rms_err_N"),
+            "baseline_fault_at_s": _fault_at(base) if not math.isfinite(_fault_at(meth)) else math.nan,
         })
     return out
 
@@ -111,14 +143,20 @@ def comparisons(rows: Sequence[Mapping[str, Any]], bench: BenchConfig) -> list[d
 def _rig_section(rig: str, rows: Sequence[Mapping[str, Any]], bench: BenchConfig,
                  plots: Mapping[tuple[str, str], str]) -> list[str]:
     rig_path = rows[0].get("rig_path", "")
-    lines = [f"## {rig}", "", f"`{rig_path}`: baseline `{bench.baseline}`, method `{bench.method}`; "
+    paper_base = (f"the paper's baseline `{bench.ratio_baseline}`, k = 0 baseline `{bench.baseline}`"
+                  if bench.ratio_baseline != bench.baseline else f"baseline `{bench.baseline}`")
+    lines = [f"## {rig}", "", f"`{rig_path}`: {paper_base}, method `{bench.method}`; "
              f"window from the first contact + {bench.settle_s:g} s to the task's end, transient read over "
              f"{bench.transient_s:g} s.", ""]
     lines += ["| scenario | controller | role | fd N | max err N | RMS err N | off contact % | overshoot % | settling s | "
               "contact losses | paper (ours / paper) | exit |",
               "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        role = "method" if r["method"] else ("baseline" if r["baseline"] else "")
+        role = "method" if r["method"] else ""
+        if r.get("paper_baseline") and not r["baseline"]:
+            role = "paper's baseline"
+        elif r["baseline"]:
+            role = "baseline" if bench.ratio_baseline == bench.baseline else "k = 0 baseline"
         paper = "; ".join(f"{k} {fmt(v)} {UNITS.get(k, '')} ({fmt(_ratio(r.get(k), v))}x)"
                           for k, v in r.get("paper", {}).items()) or "-"
         exit_ = str(r["status"]) + (f": {r['fault']}" if r.get("fault") else "")
@@ -130,12 +168,21 @@ def _rig_section(rig: str, rows: Sequence[Mapping[str, Any]], bench: BenchConfig
                      f"{_fig(r, 'settling_s')} | {_fig(r, 'contact_losses')} | {paper} | {exit_} |")
     comp = comparisons(rows, bench)
     if comp:
-        lines += ["", f"Method against baseline (improvement ratio = `{bench.baseline}`'s error / `{bench.method}`'s):", "",
-                  "| scenario | max ratio | RMS ratio | paper's max ratio | method beats baseline (max and RMS) |",
-                  "|---|---|---|---|---|"]
+        two = bench.ratio_baseline != bench.baseline
+        lines += ["", f"Method against {'the paper' + chr(39) + 's ' if two else ''}baseline (improvement ratio = "
+                  f"`{bench.ratio_baseline}`'s error / `{bench.method}`'s"
+                  + (f"; beside it the k = 0 `{bench.baseline}`'s" if two else "") + "):", "",
+                  "| scenario | max ratio | RMS ratio | paper's max ratio | method beats baseline (max and RMS) |"
+                  + (" k = 0: max ratio | k = 0: RMS ratio | beats k = 0 |" if two else ""),
+                  "|---|---|---|---|---|" + ("---|---|---|" if two else "")]
         for c in comp:
+            extra = (f" {fmt(c['max_ratio_k0'])} | {fmt(c['rms_ratio_k0'])} | {fmt(bool(c['beats_k0']))} |"
+                     if two else "")
+            won = fmt(bool(c["beats"]))
+            if math.isfinite(c["baseline_fault_at_s"]):  # no ratio, but the method stayed on where the baseline failed
+                won = f"yes: the baseline faulted at {c['baseline_fault_at_s']:.3g} s, the method did not"
             lines.append(f"| {c['scenario']} | {fmt(c['max_ratio'])} | {fmt(c['rms_ratio'])} | "
-                         f"{fmt(c['paper_max_ratio'])} | {fmt(bool(c['beats']))} |")
+                         f"{fmt(c['paper_max_ratio'])} | {won} |" + extra)
     for scen in dict.fromkeys(r["scenario"] for r in rows):
         if (rig, scen) in plots:
             lines += ["", f"![{rig} {scen}]({plots[(rig, scen)]})"]

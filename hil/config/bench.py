@@ -5,8 +5,9 @@
 duration_s = 45.0            # lockstep length of every row, s (omit when the task ends by itself)
 settle_s = 1.0               # the metric window starts this long after a plateau or a contact begins
 transient_s = 2.0            # overshoot and settling are read within this long of the first contact
-baseline = "impedance"       # the [controllers.<name>] of the conventional baseline
+baseline = "impedance"       # the [controllers.<name>] of the conventional (k = 0) baseline
 method = "variable_damping"  # the [controllers.<name>] of the rig's own paper's method
+paper_baseline = "fixed_reference"  # the one the paper compares against (default: baseline)
 sweep = { key = "task.fd_N", values = [1.0, 5.0, 10.0, 20.0] }
 variants = [ { name = "sine", set = { "axes.target.path" = { shape = "sine", ... } } } ]
 notes = "what the simulation shows against the paper, and why (markdown)"
@@ -25,6 +26,11 @@ Decisions taken here:
   ``check_scenarios`` before anything runs.
 * ``baseline`` and ``method`` must name ``[controllers.<name>]`` tables: the bench never invents a
   baseline's parameters (its m, b are the rig's, written beside the method's).
+* ``paper_baseline`` (issue 19, item 2) names the controller the rig's paper argues its method
+  against (seeds 001 and 004: a fixed-reference impedance, not the k = 0 one); the improvement
+  ratio is taken against it, the k = 0 ``baseline`` shown beside. Absent, it is ``baseline``
+  (the paper's comparison is the k = 0 law, as seed 002's Table 1). It may not be ``method``: a
+  method measured against itself has ratio 1 by construction.
 * A paper figure is a number for every scenario or a list with one entry per scenario (``nan``
   is not TOML; a row the paper does not give is left out by giving the controller no entry, or a
   list is not used for that metric).
@@ -69,6 +75,13 @@ class BenchConfig:
     notes: str = ""
     #: controller -> metric -> one figure per scenario (None where the paper gives none)
     paper: Mapping[str, Mapping[str, tuple[float | None, ...]]] = field(default_factory=dict)
+    #: the controller the paper compares its method against (None: ``baseline``)
+    paper_baseline: str | None = None
+
+    @property
+    def ratio_baseline(self) -> str:
+        """The controller the improvement ratio is taken against: ``paper_baseline`` or ``baseline``."""
+        return self.paper_baseline or self.baseline
 
     def scenarios(self) -> list[BenchScenario]:
         """The scenarios in bench order (sweep outer, variants inner)."""
@@ -130,9 +143,13 @@ def read_bench(path: str, t: Table, controllers: Mapping[str, Any], task_ends: b
     names = sorted(controllers)
     baseline = t.string("baseline", REQUIRED)
     method = t.string("method", REQUIRED)
-    for key, name in (("baseline", baseline), ("method", method)):
-        if name not in controllers:
+    paper_baseline = t.string("paper_baseline", None) if "paper_baseline" in t.data else None
+    for key, name in (("baseline", baseline), ("method", method), ("paper_baseline", paper_baseline)):
+        if name is not None and name not in controllers:
             raise ConfigError(path, t.key(key), name, f"a [controllers.<name>] of this rig ({', '.join(names)})")
+    if paper_baseline is not None and paper_baseline == method:
+        raise ConfigError(path, t.key("paper_baseline"), paper_baseline,
+                          f"a controller other than the method ({method}): the one the paper compares it against")
     duration = t.number("duration_s", None, 0.01, 1.0e5) if "duration_s" in t.data else None
     if duration is None and not task_ends:
         raise ConfigError(path, t.key("duration_s"), None, "a run length (the rig's task does not end by itself)")
@@ -192,4 +209,5 @@ def read_bench(path: str, t: Table, controllers: Mapping[str, Any], task_ends: b
             paper[ctrl] = per
         pt.done()
     t.done()
-    return BenchConfig(baseline, method, duration, settle, transient, sweep_key, values, tuple(variants), notes, paper)
+    return BenchConfig(baseline, method, duration, settle, transient, sweep_key, values, tuple(variants), notes, paper,
+                       paper_baseline)

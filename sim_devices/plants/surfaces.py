@@ -21,6 +21,9 @@ Decisions taken here (assumed; no reference file covers a surface's compliance):
   figure, and tying it to ``k(s)`` would add a second assumption.
 * The stiffness is the local one under the tool (a Winkler-like bed), read at the traverse
   coordinate; a sheet's load spreading is the rig's business (its profile's wavelength).
+* "compliance_sine" is a sine in ``1 / k_e`` (issue 19, seed 002's mm reading), with the same
+  keys as "sine" so a rig switches form by its shape alone; its ``amplitude`` is the compliance's.
+* A sine surface's ``phase_rad`` defaults to 0, so existing rigs are the same surface.
 * "knots" interpolates linearly between knots and holds the end values outside them (a measured
   profile's ends are the last thing known); "sine" keeps ``1 + a > 0`` by ``a < 1``.
 """
@@ -180,15 +183,18 @@ class ArcSurface:
 
 
 class SineSurface:
-    """``x = mean_x + amplitude * sin(2 pi s / wavelength)``."""
+    """``x = mean_x + amplitude * sin(2 pi s / wavelength + phase)``."""
 
-    def __init__(self, amplitude_m: float, wavelength_m: float, *, mean_x_m: float = 0.0) -> None:
+    def __init__(self, amplitude_m: float, wavelength_m: float, *, mean_x_m: float = 0.0,
+                 phase_rad: float = 0.0) -> None:
         """Build a sinusoid.
 
         Args:
             amplitude_m: amplitude, m, >= 0.
             wavelength_m: wavelength along the traverse, m, > 0.
             mean_x_m: mean position, m.
+            phase_rad: phase at s = 0, rad (issue 19: a path that starts elsewhere on the wave
+                than at a zero crossing, without shifting the path by hand).
 
         Raises:
             ValueError: a parameter is out of range.
@@ -196,22 +202,23 @@ class SineSurface:
         self.amplitude_m = check_number("amplitude_m", amplitude_m, 0.0, math.inf)
         self.wavelength_m = check_number("wavelength_m", wavelength_m, 0.0, math.inf, lo_open=True)
         self.mean_x_m = check_number("mean_x_m", mean_x_m, -math.inf, math.inf)
+        self.phase_rad = check_number("phase_rad", phase_rad, -math.inf, math.inf)
 
     def x_m(self, s_m: float) -> float:
         """Surface position at ``s_m``, m."""
-        return self.mean_x_m + self.amplitude_m * math.sin(2.0 * math.pi * s_m / self.wavelength_m)
+        return self.mean_x_m + self.amplitude_m * math.sin(2.0 * math.pi * s_m / self.wavelength_m + self.phase_rad)
 
     def slope(self, s_m: float) -> float:
         """d x / d s at ``s_m``."""
         k = 2.0 * math.pi / self.wavelength_m
-        return self.amplitude_m * k * math.cos(k * s_m)
+        return self.amplitude_m * k * math.cos(k * s_m + self.phase_rad)
 
 
 #: config keys per shape: (required, optional)
 _SHAPE_KEYS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "flat": ((), ("x_m",)),
     "arc": (("radius_m",), ("apex_s_m", "apex_x_m", "half_width_m")),
-    "sine": (("amplitude_m", "wavelength_m"), ("mean_x_m",)),
+    "sine": (("amplitude_m", "wavelength_m"), ("mean_x_m", "phase_rad")),
 }
 
 
@@ -222,7 +229,7 @@ def surface_from_config(d: Mapping[str, object]) -> Surface:
         d: mapping with ``shape`` ("flat" | "arc" | "sine") and that shape's keys:
             flat: ``x_m`` (default 0); arc: ``radius_m``, ``apex_s_m``, ``apex_x_m`` (default 0),
             ``half_width_m`` (default radius_m); sine: ``amplitude_m``, ``wavelength_m``,
-            ``mean_x_m`` (default 0).
+            ``mean_x_m`` (default 0), ``phase_rad`` (default 0).
 
     Returns:
         The surface.
@@ -283,6 +290,36 @@ class SineStiffness:
     def factor(self, s_m: float) -> float:
         """Relative stiffness at ``s_m``."""
         return 1.0 + self.amplitude * math.sin(2.0 * math.pi * s_m / self.wavelength_m + self.phase_rad)
+
+
+class ComplianceSineStiffness:
+    """A sine in the compliance: ``1 / k_e(s) = (1 + amplitude * sin(2 pi s / wavelength + phase)) / k_0``.
+
+    So ``factor(s) = 1 / (1 + amplitude * sin(...))``. The tool's depth under ``fd`` is
+    ``fd / k_e(s)``, so a sine in the compliance is a sine in that depth (issue 19: the form a
+    foam's varying thickness or density gives, read in the depth the tool must follow), where a
+    sine in the stiffness (``SineStiffness``) is one only to first order in the amplitude.
+    """
+
+    def __init__(self, amplitude: float, wavelength_m: float, *, phase_rad: float = 0.0) -> None:
+        """Build the profile.
+
+        Args:
+            amplitude: relative amplitude of the compliance, in [0, 1) so it stays positive.
+            wavelength_m: wavelength along the traverse, m, > 0.
+            phase_rad: phase at s = 0, rad.
+
+        Raises:
+            ValueError: a parameter is out of range.
+        """
+        self.amplitude = check_number("amplitude", amplitude, 0.0, 1.0, hi_open=True,
+                                      expected="a relative variation of the compliance; 1 would reach zero compliance")
+        self.wavelength_m = check_number("wavelength_m", wavelength_m, 0.0, math.inf, lo_open=True, hi_open=True)
+        self.phase_rad = check_number("phase_rad", phase_rad, -math.inf, math.inf)
+
+    def factor(self, s_m: float) -> float:
+        """Relative stiffness at ``s_m``: the inverse of the relative compliance."""
+        return 1.0 / (1.0 + self.amplitude * math.sin(2.0 * math.pi * s_m / self.wavelength_m + self.phase_rad))
 
 
 class KnotStiffness:
@@ -351,6 +388,7 @@ _PROFILE_KEYS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "uniform": ((), ()),
     "sine": (("amplitude", "wavelength_m"), ("phase_rad",)),
     "knots": (("s_m", "factor"), ()),
+    "compliance_sine": (("amplitude", "wavelength_m"), ("phase_rad",)),
 }
 
 
@@ -359,6 +397,7 @@ def stiffness_profile_from_config(d: Mapping[str, object]) -> StiffnessProfile:
 
     ``{ shape = "sine", amplitude = 0.3, wavelength_m = 0.02 }`` or
     ``{ shape = "knots", s_m = [0.0, 0.02, 0.04], factor = [1.0, 0.7, 1.0] }`` or
+    ``{ shape = "compliance_sine", amplitude = 0.1, wavelength_m = 0.2 }`` (a sine in ``1 / k_e``) or
     ``{ shape = "uniform" }``; the factor multiplies the scenario's ``stiffness_N_per_m``.
 
     Args:
@@ -380,6 +419,8 @@ def stiffness_profile_from_config(d: Mapping[str, object]) -> StiffnessProfile:
             return UniformStiffness()
         if shape == "sine":
             return SineStiffness(**kwargs)  # type: ignore[arg-type]
+        if shape == "compliance_sine":
+            return ComplianceSineStiffness(**kwargs)  # type: ignore[arg-type]
         return KnotStiffness(**kwargs)  # type: ignore[arg-type]
     except ValueError as err:
         raise ValueError(f"stiffness_profile.{err}") from None

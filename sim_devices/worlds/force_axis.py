@@ -8,7 +8,8 @@ delay_s }``) against a surface fed under the tool by the scenario (``feed_m_per_
 Keys: ``seed``, ``start_gap_m``, ``surface``, ``stiffness_N_per_m``, ``damping_Ns_per_m``,
 ``feed_m_per_s``, ``feed_start_s``, ``traverse_m``, ``noise_std_N``, ``ft_offset_N``, ``axis``,
 ``faults``, ``stiffness_profile`` (the contact stiffness along the traverse relative to
-``stiffness_N_per_m``: ``{ shape = "sine", amplitude, wavelength_m[, phase_rad] }`` or
+``stiffness_N_per_m``: ``{ shape = "sine", amplitude, wavelength_m[, phase_rad] }``, the same keys
+under ``shape = "compliance_sine"`` for a sine in ``1 / k_e``, or
 ``{ shape = "knots", s_m = [...], factor = [...] }``,
 ``sim_devices.plants.surfaces.stiffness_profile_from_config``; absent, the stiffness is uniform).
 
