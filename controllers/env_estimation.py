@@ -16,6 +16,8 @@ X_E0_M = 30e-6
 K_E0_N_PER_M = 100.0
 #: ``stiffness_estimate`` choices: the paper's experiment, and eqs. 12-18's assumption
 STIFFNESS_ESTIMATES = ("first_step", "continuous")
+#: ``position_loop`` choices: the deflection feed-forward, and Fig. 2's integral inner loop
+POSITION_LOOPS = ("feedforward", "integral")
 
 
 class EnvEstimationController(Controller):
@@ -40,7 +42,15 @@ class EnvEstimationController(Controller):
       position loop, as the paper's "x_s is the command of the system"); with a finite
       ``probe_stiffness_N_per_m`` (``k_m`` of eq. 2) the controller uses the end-effector
       position ``x = x_meas - f/k_m`` and commands ``x_s = x_d + f/k_m`` so the tip, not the
-      stage, reaches ``x_d`` in steady state (``ε = 0`` in eq. 6).
+      stage, reaches ``x_d`` in steady state (``ε = 0`` in eq. 6). That is
+      ``position_loop = "feedforward"`` (the default). ``position_loop = "integral"`` is Fig. 2's
+      PCL as a loop: the stage command integrates the tip's position error,
+      ``x_s[k+1] = x_s[k] + dt K_I (x_d - x)``, ``K_I = position_loop_ki_per_s``, which also drives
+      ``ε`` to zero in steady state but acts through the probe's compliance: in contact the tip
+      moves ``k_m / (k_m + k_e)`` of the stage's motion, so the inner loop's bandwidth
+      ``K_I k_m / (k_m + k_e)`` falls as the structure stiffens while the outer force loop's
+      ``(K_d + k_e) / D_d`` rises, and with fixed gains response time and overshoot can grow with
+      ``k_e`` (Table I's trend). The feed-forward cancels that gain drop.
 
     Ambiguities and the decisions taken:
 
@@ -113,6 +123,18 @@ class EnvEstimationController(Controller):
     * A run that starts in contact (``f > dead_zone_N`` at ``reset``) locates the environment
       at the current position (there is no earlier sample).
     * Period: the paper samples at 10 kHz (Sec. VI), ``default_dt_s = 1e-4``.
+    * The inner loop (``position_loop``) is the controller's, not the plant's: Fig. 2 draws the PCL
+      inside the controller, between eq. 5's ``x_d`` and the stage command ``x_s``, and the
+      amplifier's own stage loop is already the plant's (``sim_devices.plants.piezo``). The paper
+      gives the PCL no type or gain: integral because an integrator is the simplest law with
+      ``ε -> 0`` at steady state (eq. 6 asks for it) on a position-controlled stage; the gain is
+      tuned once on the softest structure (72.5 N/m) and kept for all three, as the paper keeps
+      its gains (docs/results.md, seed 003, shows the sweep and the choice). The integrator starts
+      at the measured stage position at ``reset``; it is not clamped to the stage's travel (the
+      safety supervisor's workspace limits are below the travel on the shipped rigs).
+    * A force-sensor low-pass is the plant's (``force_lowpass_hz`` of the microscale world), not
+      this controller's: a sensor's filter delays the force for every controller on the rig, the
+      baseline too, and the paper names none.
     """
 
     name: ClassVar[str] = "env_estimation"
@@ -148,6 +170,8 @@ class EnvEstimationController(Controller):
         k_freeze_at_s: float = math.inf,
         probe_stiffness_N_per_m: float = math.inf,
         stiffness_estimate: str = "first_step",
+        position_loop: str = "feedforward",
+        position_loop_ki_per_s: float = 50.0,
     ) -> None:
         """Validate and store the parameters.
 
@@ -171,6 +195,11 @@ class EnvEstimationController(Controller):
             stiffness_estimate: ``"first_step"`` (the paper's procedure: frozen at the first change
                 of ``f_r`` after the first positive reference) or ``"continuous"`` (eq. 10 for the
                 whole run, down to ``k_update_min_N``); ``k_freeze_at_s`` freezes either earlier.
+            position_loop: ``"feedforward"`` (stage command ``x_d + f / k_m``) or ``"integral"``
+                (Fig. 2's inner loop: the stage command integrates ``x_d - x``).
+            position_loop_ki_per_s: integral gain ``K_I`` of the inner loop, 1/s (with
+                ``"integral"``; ``K_I dt`` must stay below 1: the sampled integrator's stability on a
+                stiff stage).
 
         Raises:
             ValueError: a parameter outside its range; the message names it and the range.
@@ -202,6 +231,21 @@ class EnvEstimationController(Controller):
             raise ValueError(f"parameter stiffness_estimate = {stiffness_estimate!r}: expected one of "
                              f"{', '.join(map(repr, STIFFNESS_ESTIMATES))}")
         self.stiffness_estimate = stiffness_estimate
+        if position_loop not in POSITION_LOOPS:
+            raise ValueError(f"parameter position_loop = {position_loop!r}: expected one of "
+                             f"{', '.join(map(repr, POSITION_LOOPS))}")
+        self.position_loop = position_loop
+        self._integral_loop = position_loop == "integral"
+        # the sampled integrator's bound matters only when the loop is used: a slow rig (the serial
+        # path's 20 ms) keeps the feed-forward with the default gain
+        self.position_loop_ki_per_s = check_range(
+            "position_loop_ki_per_s", position_loop_ki_per_s, 0.0,
+            1.0 / self.dt_s if self._integral_loop else math.inf, lo_open=True, hi_open=True,
+            why="K_I * dt_s < 1 with position_loop = 'integral': the sampled integrator overshoots its own "
+                "target above it",
+        )
+        self._ki_dt = self.position_loop_ki_per_s * self.dt_s
+        self._x_s = 0.0
         self._inv_k_m = 0.0 if math.isinf(self.probe_stiffness_N_per_m) else 1.0 / self.probe_stiffness_N_per_m
         dt = self.dt_s
         # Implicit (backward-Euler) velocity update of eq. 5, pre-factored for a cheap step.
@@ -236,6 +280,7 @@ class EnvEstimationController(Controller):
         self._v_d = 0.0
         self._x_prev = x
         self._e_f = obs.fd_N - f
+        self._x_s = obs.x_m
 
     def step(self, obs: Observation) -> Command:
         """One period: detect contact, update the estimates, eq. 11, eq. 5, stage setpoint."""
@@ -279,6 +324,10 @@ class EnvEstimationController(Controller):
         self._x_r = x_r
         self._e_f = e_f
         self._x_prev = x
+        if self._integral_loop:
+            # Fig. 2's PCL: the error of this period moves the stage command of the next
+            self._x_s += self._ki_dt * (x_d - x)
+            return Command(x_cmd_m=self._x_s)
         return Command(x_cmd_m=x_d + f * inv_k_m)
 
     def signals(self) -> tuple[float, ...]:

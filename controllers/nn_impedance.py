@@ -132,10 +132,24 @@ Decisions taken here (where the paper is silent):
   eta and the factor m of eq. 31 for both, and so does this class.
 * The update at period k uses v_k and the gradient of the forward pass of period k-1, whose
   output v_k measures; then the network runs forward on the new inputs.
-* "Weights are randomly selected": uniform in [-init_scale, init_scale] from
-  ``numpy.random.default_rng(seed)``; reset() re-draws them from the same seed, so every run
-  starts from the same network. ``init_scale = 0`` leaves only the output bias learning
-  (every other gradient stays zero), the pure integrator of the bound above.
+* "Weights are randomly selected": uniform in [-s, s] from ``numpy.random.default_rng(seed)``,
+  the hidden layer's ``s = init_scale_hidden`` drawn first, then the output layer's
+  ``init_scale_output`` (each defaults to ``init_scale``); reset() re-draws them from the same
+  seed, so every run starts from the same network. ``init_scale = 0`` leaves only the output
+  bias learning (every other gradient stays zero), the pure integrator of the bound above.
+* The unstated choices and the defaults the paper's own conditions argue for (the shipped
+  defaults are today's, kept so recorded runs do not change; the rigs' notes show both):
+  ``force_scale_N``: fd (5 N wood, 40 N steel; shipped 10 N), since the paper's force error is
+  of the order of fd ("about 5 N" at fd = 5 N), so (fd - f) / fd and fd / fd are O(1) inputs.
+  ``velocity_scale_mps``: the feed (the rigs' 25 mm/s; shipped 10 mm/s), the one speed the task
+  fixes in advance. ``init_scale_hidden``: 1.0 (shipped 0.1): with O(1) inputs the four-input
+  pre-activations then span about +-2, the bipolar sigmoid's useful range; at 0.1 the units stay
+  nearly linear and tiny and the network is its output bias, the integrator above.
+  ``init_scale_output``: 0.03 (shipped 0.1): the untrained output should move the contact by a
+  small part of fd, m |phi_0| ~ 0.1 N at 20 kg against 0.6 N at 0.1. Measured (seed000 rigs'
+  notes): the force scale decides steel (with 40 N the 19 Hz mode stays stable), the hidden scale
+  helps wood and makes steel fault, and the output scale alone makes wood worse; so no one set
+  of the four is best on both sheets, and none is shipped as the new default.
 * D-hat 20 kg, b-hat 40 N s/m, fc-hat 0: a model that under-estimates the simulated axis
   (25 kg, 60 N s/m, 10 N Coulomb in sim_devices/plants/torque.py), as the paper's model did
   ("uncertainties ... back lash ... unbalanced actuation", section 7).
@@ -207,6 +221,8 @@ class NnImpedanceController(Controller):
         eta: float = PAPER_WOOD["eta"],
         alpha: float = 0.9,
         init_scale: float = 0.1,
+        init_scale_hidden: float | None = None,
+        init_scale_output: float | None = None,
         seed: int = 0,
         force_scale_N: float = 10.0,
         velocity_scale_mps: float = 0.01,
@@ -227,7 +243,12 @@ class NnImpedanceController(Controller):
             eta: learning rate of eq. 31 per update, 1/kg^2 (the paper: 2.3e-5 wood, 1e-5
                 steel); must be below ``2 (1 + alpha) / m^2``.
             alpha: momentum coefficient of eq. 31 (the paper: 0.9).
-            init_scale: half-width of the uniform initial weights.
+            init_scale: half-width of the uniform initial weights (both layers unless the
+                per-layer keys below are given).
+            init_scale_hidden: half-width of the hidden layer's initial weights (inputs to
+                hidden units, their biases included); None takes ``init_scale``.
+            init_scale_output: half-width of the output layer's initial weights and its bias;
+                None takes ``init_scale``.
             seed: seed of the weight initialisation.
             force_scale_N: force scale of the network inputs, N.
             velocity_scale_mps: velocity scale of the network inputs, m/s.
@@ -268,6 +289,10 @@ class NnImpedanceController(Controller):
                 "instantly responding contact",
         )
         self.init_scale = check_range("init_scale", init_scale, 0.0, 10.0)
+        self.init_scale_hidden = self.init_scale if init_scale_hidden is None else check_range(
+            "init_scale_hidden", init_scale_hidden, 0.0, 10.0)
+        self.init_scale_output = self.init_scale if init_scale_output is None else check_range(
+            "init_scale_output", init_scale_output, 0.0, 10.0)
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise ValueError(f"parameter seed = {seed!r}: expected an int >= 0")
         self.seed = seed
@@ -285,9 +310,11 @@ class NnImpedanceController(Controller):
 
     def _init_state(self, x_m: float) -> None:
         rng = np.random.default_rng(self.seed)
-        nh, s = self.n_hidden, self.init_scale
-        self._w1: list[list[float]] = [[float(w) for w in row] for row in rng.uniform(-s, s, (nh, N_INPUTS))]
-        out = rng.uniform(-s, s, nh + 1)
+        nh, s1, s2 = self.n_hidden, self.init_scale_hidden, self.init_scale_output
+        # two draws in this order, each uniform(-s, s): with s1 == s2 the weights are bit for bit
+        # the single-scale ones of earlier versions (recorded runs depend on them)
+        self._w1: list[list[float]] = [[float(w) for w in row] for row in rng.uniform(-s1, s1, (nh, N_INPUTS))]
+        out = rng.uniform(-s2, s2, nh + 1)
         self._w2: list[float] = [float(w) for w in out[:nh]]
         self._b2 = float(out[nh])
         self._dw1 = [[0.0] * N_INPUTS for _ in range(nh)]

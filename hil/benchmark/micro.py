@@ -2,8 +2,9 @@
 
 Runs ``deploy/rigs/seed003.toml`` in lockstep on the three microstructures of Table I (72.5, 469
 and 976 N/m: ``--set scenario.stiffness_N_per_m=...``, the one scenario switch) with each
-controller named (default: the paper's procedure, ``env_estimation``, and the continuous estimate,
-``env_estimation_continuous``), records each run, and computes every figure *from the recording*
+controller named (default: the paper's procedure, ``env_estimation``, the continuous estimate,
+``env_estimation_continuous``, and the paper's procedure with Fig. 2's inner position loop as an
+integral loop, ``env_estimation_pcl``), records each run, and computes every figure *from the recording*
 (``hil.benchmark.run_figures``): the steady-state error of each positive step on the true contact force, the
 first step's overshoot and response time, whether the contact held at f_r = 0, whether the
 negative reference broke it, and the pull-off force the measured force shows. It prints a table
@@ -28,7 +29,7 @@ from typing import Any
 #: seed 003, Table I: stiffness N/m -> (response time s, overshoot %)
 TABLE_I = {72.5: (0.150, 20.0), 469.0: (0.192, 25.0), 976.0: (0.386, 65.0)}
 RIG = "deploy/rigs/seed003.toml"
-CONTROLLERS = ("env_estimation", "env_estimation_continuous")
+CONTROLLERS = ("env_estimation", "env_estimation_continuous", "env_estimation_pcl")
 
 
 def run_one(rig: str, stiffness: float, controller: str, out_dir: str, extra: Sequence[str] = ()) -> dict[str, Any]:

@@ -29,6 +29,12 @@ Decisions taken here:
   sheet). The rig's drive twin uses stiction. Which law a plant takes is a parameter, not a second model.
 * ``stop_at_standstill`` (a braking drive: CiA 402 quick stop) ends the motion when the velocity
   would cross zero; the caller says when it brakes.
+* Torque ripple and actuator lag (``set_drive_imperfections``, for a caller that built the axis
+  without them, as the drive twin does) act on the torque the drive applies, lag first: the
+  current loop's first-order lag ``torque_lag_s``, then the commutation ripple
+  ``tau (1 + r sin(n theta))``, multiplicative because a brushed motor's ripple scales with its
+  current; the ripple's phase is 0 at theta = 0. Both off (the default) leaves the arithmetic of
+  ``step`` untouched.
 """
 from __future__ import annotations
 
@@ -105,6 +111,56 @@ class DcMotorAxis:
         self.omega_rad_per_s = 0.0
         self._x_load_m = float(start_position_m)
         self._v_load_mps = 0.0
+        self.torque_ripple_fraction = 0.0
+        self.ripple_cycles_per_rev = 0.0
+        self.torque_lag_s = 0.0
+        self._tau_applied_Nm = 0.0
+        self._imperfect = False
+
+    def set_drive_imperfections(self, *, torque_ripple_fraction: float = 0.0, ripple_cycles_per_rev: float = 0.0,
+                                torque_lag_s: float = 0.0) -> None:
+        """Add torque ripple and a lag between the drive's torque demand and the motor's torque.
+
+        Args:
+            torque_ripple_fraction: Peak ripple ``r`` as a fraction of the torque, in [0, 1).
+            ripple_cycles_per_rev: Ripple periods per motor revolution ``n`` (> 0 when ``r > 0``).
+            torque_lag_s: Time constant of the first-order lag of the applied torque, s (0: none).
+
+        Raises:
+            ValueError: A value out of range, naming it.
+        """
+        r = _non_negative("torque_ripple_fraction", torque_ripple_fraction)
+        if r >= 1.0:
+            raise ValueError(f"torque_ripple_fraction = {torque_ripple_fraction!r}: expected a fraction in [0, 1)")
+        n = _non_negative("ripple_cycles_per_rev", ripple_cycles_per_rev)
+        if r > 0.0 and n == 0.0:
+            raise ValueError(f"ripple_cycles_per_rev = {ripple_cycles_per_rev!r}: expected a number > 0 with a "
+                             f"torque_ripple_fraction of {r:g}")
+        self.torque_ripple_fraction, self.ripple_cycles_per_rev = r, n
+        self.torque_lag_s = _non_negative("torque_lag_s", torque_lag_s)
+        self._imperfect = r > 0.0 or self.torque_lag_s > 0.0
+
+    def set_transmission(self, *, backlash_m: float | None = None, belt_stiffness_N_per_m: float = 2.0e5,
+                         belt_damping_Nspm: float = 300.0, coulomb_smoothing_rad_per_s: float | None = None) -> None:
+        """Replace the transmission and friction laws of an axis at rest (the constructor's keys of the same names).
+
+        For a caller that built the axis rigid and with stiction (the drive twin); the carriage
+        starts where the motor side is, at rest.
+
+        Raises:
+            ValueError: A value out of range, or the axis is moving.
+        """
+        if self.omega_rad_per_s != 0.0:
+            raise ValueError("set_transmission: expected the axis at rest")
+        if backlash_m is not None:
+            _non_negative("backlash_m", backlash_m)
+            _positive("load_mass_kg", self.load_mass_kg)
+            self.belt_stiffness_N_per_m = _positive("belt_stiffness_N_per_m", belt_stiffness_N_per_m)
+            self.belt_damping_Nspm = _non_negative("belt_damping_Nspm", belt_damping_Nspm)
+        self.backlash_m = None if backlash_m is None else float(backlash_m)
+        self.coulomb_smoothing_rad_per_s = (None if coulomb_smoothing_rad_per_s is None else
+                                            _positive("coulomb_smoothing_rad_per_s", coulomb_smoothing_rad_per_s))
+        self._x_load_m, self._v_load_mps = self.position_m, 0.0
 
     # ----- the axis as the sensors see it -----
 
@@ -153,6 +209,8 @@ class DcMotorAxis:
             dt_s: The step, s.
             stop_at_standstill: The drive brakes: the motion ends where the velocity would cross zero.
         """
+        if self._imperfect:
+            torque_Nm = self._imperfect_torque(torque_Nm, dt_s)
         if self.backlash_m is None:
             net = torque_Nm + external_force_N * self.pulley_radius_m / self.gear_ratio - self.viscous * self.omega_rad_per_s
             self._motor(net, self.inertia_kgm2, dt_s, stop_at_standstill)
@@ -162,6 +220,14 @@ class DcMotorAxis:
         self._v_load_mps += (fb + external_force_N) / self.load_mass_kg * dt_s
         self._motor(net, self.motor_inertia_kgm2, dt_s, stop_at_standstill)
         self._x_load_m += self._v_load_mps * dt_s
+
+    def _imperfect_torque(self, demand_Nm: float, dt_s: float) -> float:
+        if self.torque_lag_s > 0.0:
+            self._tau_applied_Nm += (demand_Nm - self._tau_applied_Nm) * (1.0 - math.exp(-dt_s / self.torque_lag_s))
+            demand_Nm = self._tau_applied_Nm
+        if self.torque_ripple_fraction > 0.0:
+            demand_Nm *= 1.0 + self.torque_ripple_fraction * math.sin(self.ripple_cycles_per_rev * self.theta_rad)
+        return demand_Nm
 
     def _motor(self, net: float, inertia: float, dt: float, stop_at_standstill: bool) -> None:
         omega = self.omega_rad_per_s

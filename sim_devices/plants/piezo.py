@@ -20,7 +20,10 @@ the environment and forces compressive positive (docs/architecture.md, "Conventi
   ``position_noise_m``) and the MEMS force sensor, which measures the flexure deflection
   ``k_m (x_s - x)`` (so it also shows the probe's inertial and damping forces), plus uniform
   noise of amplitude ``force_noise_N``, quantised to the paper's 0.4 µN resolution. The
-  paper's "±5 µN" equals its dead zone; the default is 4 µN (see ``FORCE_NOISE_N``).
+  paper's "±5 µN" equals its dead zone; the default is 4 µN (see ``FORCE_NOISE_N``). With
+  ``force_lowpass_hz`` the sensor's output passes a first-order low-pass before the noise and
+  the quantisation (the sensor's signal conditioning filters the flexure's signal; the noise and
+  the step are the acquisition's, after it). The paper names no filter: off by default.
 
 Values the paper gives: environment stiffnesses 72.5 / 469 / 976 N/m and location 12.5 µm,
 noise ±5 µN (default 4 µN, above), resolution 0.4 µN, stage speed 1 mm/s, travel 200 µm, pull-off 116 µN (Fig. 5).
@@ -103,6 +106,7 @@ class PiezoProbePlant:
         position_noise_m: float = POSITION_NOISE_M,
         x0_m: float = 0.0,
         seed: int = 0,
+        force_lowpass_hz: float | None = None,
     ) -> None:
         """Build the plant at rest with the stage at ``x0_m`` and the probe undeflected.
 
@@ -125,6 +129,8 @@ class PiezoProbePlant:
             position_noise_m: amplitude of the uniform position-sensor noise, m.
             x0_m: initial stage position, m.
             seed: seed of the noise generator.
+            force_lowpass_hz: cutoff of the force sensor's first-order low-pass, Hz (None: none);
+                at most the Nyquist frequency ``1 / (2 dt_s)``; it is applied once per period.
 
         Raises:
             ValueError: a parameter outside its range (the message names it and the range).
@@ -151,6 +157,11 @@ class PiezoProbePlant:
         self._f_q = _check("force_resolution_N", force_resolution_N, 0.0, 1.0)
         self._x_noise = _check("position_noise_m", position_noise_m, 0.0, 1e-3)
         x0 = _check("x0_m", x0_m, 0.0, self._travel)
+        self.force_lowpass_hz = (None if force_lowpass_hz is None else
+                                 _check("force_lowpass_hz", force_lowpass_hz, 0.0, 0.5 / self.dt_s, lo_open=True))
+        self._lp_a = (0.0 if self.force_lowpass_hz is None else
+                      1.0 - math.exp(-2.0 * math.pi * self.force_lowpass_hz * self.dt_s))
+        self._f_lp = 0.0  # the filter's output: the probe starts undeflected
         # The plant's own bound: semi-implicit Euler diverges past 2 rad per sub-step.
         w_max = math.sqrt((self.probe_stiffness_N_per_m + self.true_env_stiffness_N_per_m) / self._m_m)
         if w_max * self._h >= 1.0:
@@ -188,7 +199,9 @@ class PiezoProbePlant:
             (stage position m, probe force N compressive positive), both with sensor noise.
         """
         x_m = self.true_stage_m + self._x_noise * self._draw()
-        f_N = self.probe_stiffness_N_per_m * (self.true_stage_m - self.true_tip_m) + self._f_noise * self._draw()
+        f_defl = (self.probe_stiffness_N_per_m * (self.true_stage_m - self.true_tip_m) if self.force_lowpass_hz is None
+                  else self._f_lp)
+        f_N = f_defl + self._f_noise * self._draw()
         if self._f_q > 0.0:
             f_N = round(f_N / self._f_q) * self._f_q
         return x_m, f_N
@@ -234,4 +247,6 @@ class PiezoProbePlant:
         self._sp, self.true_stage_m, self._v_s, self.true_tip_m, self._v_p = sp, xs, vs, xp, vp
         self.true_in_contact = contact
         self.true_env_force_N = f_e
+        if self.force_lowpass_hz is not None:
+            self._f_lp += self._lp_a * (k_m * (xs - xp) - self._f_lp)
         self.t_s += self.dt_s

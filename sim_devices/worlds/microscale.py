@@ -29,7 +29,8 @@ their sources; this table only names them):
   Table I), ``damping_Ns_per_m``, ``pull_off_N`` (116 µN, Fig. 5);
 * the probe: ``probe_stiffness_N_per_m``, ``probe_mass_kg``, ``probe_damping_ratio`` (not in the
   paper: assumed in ``sim_devices.plants.piezo``); ``force_noise_N``, ``force_resolution_N`` (0.4 µN, Sec. V),
-  ``probe_offset_N`` (the probe's zero offset, removed by the tare);
+  ``probe_offset_N`` (the probe's zero offset, removed by the tare); ``force_lowpass_hz`` (the
+  force sensor's first-order low-pass; absent: none, the paper names no filter);
 * the stage: ``stage_bandwidth_hz``, ``stage_damping_ratio``, ``stage_max_speed_m_per_s`` (1 mm/s),
   ``stage_travel_m`` (200 µm, Sec. V), ``stage_start_m``, ``position_noise_m``;
 * ``faults``, as every plant.
@@ -78,6 +79,7 @@ class MicroScenario:
     stage_travel_m: float = pp.STAGE_TRAVEL_M
     stage_start_m: float = 0.0
     position_noise_m: float = pp.POSITION_NOISE_M
+    force_lowpass_hz: float | None = None
     injections: tuple[FaultSpec, ...] = ()
     plant: str = "microscale"
     binding: Any = None
@@ -91,7 +93,8 @@ class MicroScenario:
                     stage_bandwidth_hz=self.stage_bandwidth_hz, stage_damping_ratio=self.stage_damping_ratio,
                     stage_max_speed_mps=self.stage_max_speed_m_per_s, stage_travel_m=self.stage_travel_m,
                     force_noise_N=self.force_noise_N, force_resolution_N=self.force_resolution_N,
-                    position_noise_m=self.position_noise_m, x0_m=self.stage_start_m, seed=self.seed)
+                    position_noise_m=self.position_noise_m, x0_m=self.stage_start_m, seed=self.seed,
+                    force_lowpass_hz=self.force_lowpass_hz)
 
 
 #: key -> (lo, hi) of every number of the table
@@ -113,6 +116,7 @@ LIMITS: dict[str, tuple[float, float]] = {
     "stage_travel_m": (1e-9, 1.0),
     "stage_start_m": (0.0, 1.0),
     "position_noise_m": (0.0, 1e-3),
+    "force_lowpass_hz": (1e-3, 1e6),  # the plant's check adds the Nyquist bound of step_s
 }
 
 

@@ -3,7 +3,12 @@
 Keys: ``seed``, ``start_gap_m`` (the surface's point under the tool at start lies this far ahead
 of the tool), ``surface``, ``stiffness_N_per_m``, ``damping_Ns_per_m``, ``noise_std_N``,
 ``ft_offset_N``, ``step_s`` (the world's step), ``twins`` (each drive twin's DC motor, gear and
-pulley: ``twins.<device>``), ``faults``. Devices (the binding): a force sensor with a twin; the
+pulley: ``twins.<device>``), ``faults``; and the force axis's transmission and drive effects, each
+absent (off) by default: ``coulomb_smoothing_m_per_s`` (the drive twin's Coulomb friction smoothed
+as ``tanh(v / v_c)`` instead of stiction), ``torque_ripple_fraction`` with ``ripple_cycles_per_rev``
+(commutation ripple, ``tau (1 + r sin(n theta))``), ``torque_lag_s`` (the current loop's first-order
+lag), ``backlash_m`` with ``belt_stiffness_N_per_m`` and ``belt_damping_Ns_per_m`` (the belt's
+dead zone and compliance between the motor's encoder and the carriage). Devices (the binding): a force sensor with a twin; the
 force axis on a ``cia402`` torque drive (CST); one motion axis, the feed, on a second ``cia402``
 drive; nothing else.
 
@@ -27,6 +32,15 @@ Decisions taken here:
 * The tool is rigid on the carriage (the twin models no belt compliance or backlash: the position
   the drive reports is the tool's). Backlash is a known effect of the paper's belts that this
   world leaves out; the rig file says so where it matters.
+* The transmission and drive effects act on the force axis only: the feed is a position-controlled
+  drive whose own imperfections would only change when the bumps arrive. With a backlash the tool
+  rides on the carriage (the load side), the drive's encoder on the motor side, so the backlash is
+  inside the control loop as on the paper's belts (seed 000, section 7, names backlash among its
+  model's uncertainties); the contact check below still uses the whole moving mass (the carriage
+  alone is 20 of its ~25 kg on the shipped rigs, a 10 % difference in the bound).
+* Sources of the effects' values: none of them is given by the paper (it only names backlash and
+  "unbalanced actuation"); a rig that sets one says "assumed" with its reasoning. Off by default,
+  so the shipped rigs' recordings do not change.
 * The contact force of a step is computed from the state at the start of the step (explicit
   coupling); the step must be short enough that this stays stable for the configured stiffness
   (``check_scenario`` refuses ``step_s * sqrt(k / m_moving) > MAX_STEP_OMEGA``).
@@ -62,6 +76,13 @@ class XyScenario:
     ft_offset_N: float = 0.0
     step_s: float = 2.0e-4
     twins: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    coulomb_smoothing_m_per_s: float | None = None
+    torque_ripple_fraction: float = 0.0
+    ripple_cycles_per_rev: float = 0.0
+    torque_lag_s: float = 0.0
+    backlash_m: float | None = None
+    belt_stiffness_N_per_m: float = 2.0e5
+    belt_damping_Ns_per_m: float = 300.0
     injections: tuple[FaultSpec, ...] = ()
     plant: str = "xy_table"
     binding: Binding | None = None
@@ -75,7 +96,17 @@ LIMITS: dict[str, tuple[float, float]] = {
     "noise_std_N": (0.0, 100.0),
     "ft_offset_N": (-1000.0, 1000.0),
     "step_s": (1.0e-5, 1.0e-2),  # the contact check (MAX_STEP_OMEGA) is the bound that matters
+    "coulomb_smoothing_m_per_s": (1.0e-7, 1.0),
+    "torque_ripple_fraction": (0.0, 0.5),
+    "ripple_cycles_per_rev": (0.0, 1000.0),
+    "torque_lag_s": (0.0, 0.1),
+    "backlash_m": (0.0, 0.01),
+    "belt_stiffness_N_per_m": (1.0e2, 1.0e9),
+    "belt_damping_Ns_per_m": (0.0, 1.0e5),
 }
+#: the keys of the force axis's transmission and drive effects (module docstring)
+AXIS_EFFECT_KEYS = ("coulomb_smoothing_m_per_s", "torque_ripple_fraction", "ripple_cycles_per_rev", "torque_lag_s",
+                    "backlash_m", "belt_stiffness_N_per_m", "belt_damping_Ns_per_m")
 
 
 def check(d: dict[str, Any], kw: dict[str, Any], injections: tuple[FaultSpec, ...],
@@ -97,6 +128,14 @@ def check(d: dict[str, Any], kw: dict[str, Any], injections: tuple[FaultSpec, ..
             raise ValueError(f"{k} = {v!r}: expected one of plant, seed, surface, twins, faults, {', '.join(LIMITS)} "
                              f"(unknown key for plant 'xy_table')")
         kw[k] = number(k, v, *LIMITS[k])
+    if kw.get("torque_ripple_fraction", 0.0) > 0.0 and kw.get("ripple_cycles_per_rev", 0.0) <= 0.0:
+        raise ValueError(f"ripple_cycles_per_rev = {kw.get('ripple_cycles_per_rev', 0.0)!r}: expected a number > 0 "
+                         f"(ripple periods per motor revolution) with torque_ripple_fraction = "
+                         f"{kw['torque_ripple_fraction']!r}")
+    for k in ("belt_stiffness_N_per_m", "belt_damping_Ns_per_m"):
+        if k in kw and "backlash_m" not in kw:
+            raise ValueError(f"{k} = {kw[k]!r}: expected with backlash_m (the belt's compliance acts only with a "
+                             f"backlash; without backlash_m the belt is rigid)")
     if binding is not None:
         _check_binding(binding, kw, injections)
     return XyScenario(injections=injections, binding=binding, **kw)
@@ -157,6 +196,20 @@ class XyTableWorld(WorldBase):
         self._y0 = self.y.position_m
         self._s0 = self.surface.x_m(self._y0)
         self._f = 0.0
+        self._apply_axis_effects()
+
+    def _apply_axis_effects(self) -> None:
+        """Give the force drive's motor the scenario's transmission and drive effects (none by default)."""
+        sc, motor = self.scenario, self.x.motor
+        if sc.coulomb_smoothing_m_per_s is not None or sc.backlash_m is not None:
+            smooth = (None if sc.coulomb_smoothing_m_per_s is None else
+                      sc.coulomb_smoothing_m_per_s * motor.gear_ratio / motor.pulley_radius_m)
+            motor.set_transmission(backlash_m=sc.backlash_m, belt_stiffness_N_per_m=sc.belt_stiffness_N_per_m,
+                                   belt_damping_Nspm=sc.belt_damping_Ns_per_m, coulomb_smoothing_rad_per_s=smooth)
+        if sc.torque_ripple_fraction > 0.0 or sc.torque_lag_s > 0.0:
+            motor.set_drive_imperfections(torque_ripple_fraction=sc.torque_ripple_fraction,
+                                          ripple_cycles_per_rev=sc.ripple_cycles_per_rev,
+                                          torque_lag_s=sc.torque_lag_s)
 
     def surface_x_m(self) -> float:
         """Where the surface under the tool is now, m."""
@@ -169,10 +222,12 @@ class XyTableWorld(WorldBase):
 
     def _contact(self) -> float:
         sc = self.scenario
-        p = self.x.position_m - self.surface_x_m()
+        # the tool rides on the carriage: the load side (the motor side too with a rigid belt)
+        motor = self.x.motor
+        p = motor.load_position_m - self.surface_x_m()
         if p <= 0.0:
             return 0.0
-        p_dot = self.x.velocity_m_per_s - self.surface.slope(self.y.position_m) * self.y.velocity_m_per_s
+        p_dot = motor.load_velocity_m_per_s - self.surface.slope(self.y.position_m) * self.y.velocity_m_per_s
         return max(0.0, sc.stiffness_N_per_m * p + sc.damping_Ns_per_m * p_dot)
 
     def _step(self, tk: float) -> None:
@@ -186,4 +241,4 @@ class XyTableWorld(WorldBase):
 
     def state(self) -> dict[str, Any]:
         """For tests: the plant's signals now."""
-        return {"x_m": self.x.position_m, "y_m": self.y.position_m, "surface_x_m": self.surface_x_m(), "f_N": self._f}
+        return {"x_m": self.x.position_m, "tool_x_m": self.x.motor.load_position_m, "y_m": self.y.position_m, "surface_x_m": self.surface_x_m(), "f_N": self._f}
