@@ -3,7 +3,7 @@
 ``hil bench [--rig FILE ...] [--controllers NAMES] [--out DIR] [--json FILE] [--jobs N]`` runs each
 rig (default: every ``deploy/rigs/*.toml`` with a ``[bench]`` table) with each controller it has a
 ``[controllers.<name>]`` table for (``--controllers`` picks some; the rig's baseline is always
-run) on each scenario of its bench (``hil.config.bench``), records each run to
+run, and so is the ``paper_baseline``) on each scenario of its bench (``hil.config.bench``), records each run to
 ``DIR/runs/<rig>-<scenario>-<controller>.mcap``, and computes every figure from the recording
 (``hil.benchmark.metrics``). It writes ``DIR/bench.md`` (``hil.benchmark.report``), one PNG per scenario,
 and with ``--json FILE`` one object per row.
@@ -60,8 +60,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from hil.benchmark.ray_pool import AUTO, ray_missing, run_on_ray
 from hil.config.bench import BenchConfig, BenchScenario
-from hil.config.load import load_config
+from hil.config.load import config_from_text, load_config
 from hil.errors import ConfigError
 from hil.tools.progress import Progress
 from hil.wire.ring import SHM_PREFIX_ENV
@@ -122,8 +123,9 @@ def plan(rig_paths: Sequence[str], controllers: Sequence[str] | None, out_dir: s
         if b is None:
             raise ConfigError(rp, "bench", None, "a [bench] table (the scenarios hil bench runs this rig on)")
         names = list(cfg.controllers) if not controllers else [c for c in controllers if c in cfg.controllers]
-        if b.baseline not in names:
-            names.insert(0, b.baseline)  # the baseline is always run: every row is read against it
+        for must in dict.fromkeys((b.ratio_baseline, b.baseline)):
+            if must not in names:
+                names.insert(0, must)  # the baselines always run: every row is read against them
         for sc in b.scenarios():
             try:
                 load_config(rp, list(sc.sets))
@@ -138,14 +140,15 @@ def plan(rig_paths: Sequence[str], controllers: Sequence[str] | None, out_dir: s
     return jobs
 
 
-def run_job(job: Job) -> dict[str, Any]:
-    """One lockstep run and its row (in a worker process)."""
+def run_job(job: Job, rig_text: str | None = None) -> dict[str, Any]:
+    """One lockstep run and its row (in a worker process; ``rig_text``: the rig file's text, parsed
+    under ``job.rig_path``, where the file is not on the worker's machine: ``hil.benchmark.ray_pool``)."""
     from hil.benchmark.metrics import row_figures
     from hil.tools.recording import read_recording
     from hil.launch import run
 
     sets = [*job.scenario.sets, f'controller.name="{job.controller}"', "telemetry.enabled=false"]
-    cfg = load_config(job.rig_path, sets)
+    cfg = load_config(job.rig_path, sets) if rig_text is None else config_from_text(rig_text, job.rig_path, sets)
     if os.path.lexists(job.record_path):
         os.unlink(job.record_path)  # the bench's own file from an earlier bench into this DIR
     report: dict[str, Any] = {}
@@ -169,15 +172,20 @@ def run_job(job: Job) -> dict[str, Any]:
 
 
 def annotate(rows: list[dict[str, Any]], benches: dict[str, BenchConfig]) -> None:
-    """Add the roles (``baseline``, ``method``) and the paper's figures to each row."""
+    """Add the roles (``baseline``, ``paper_baseline``, ``method``), the paper's figures and, on a
+    method's row, its improvement ratios (``hil.benchmark.report.row_ratios``) to each row."""
+    from hil.benchmark.report import row_ratios
+
     for r in rows:
         b = benches[r["rig"]]
         r["baseline"] = r["controller"] == b.baseline
+        r["paper_baseline"] = r["controller"] == b.ratio_baseline
         r["method"] = r["controller"] == b.method
         i = r["scenario_index"]
         r["paper"] = {m: v for m in ("max_err_N", "rms_err_N", "overshoot_pct", "settling_s")
                       if (v := b.paper_figure(r["controller"], m, i)) is not None}
         r["paper_max_err_N"] = r["paper"].get("max_err_N")
+    row_ratios(rows, benches)
 
 
 class Interrupted(Exception):
@@ -308,7 +316,7 @@ def _clean(v: Any) -> Any:
 
 
 JSON_KEYS = ("rig", "scenario", "controller", "fd_N", "max_err_N", "rms_err_N", "overshoot_pct", "settling_s",
-             "contact_losses", "paper_max_err_N", "baseline", "method")
+             "contact_losses", "paper_max_err_N", "baseline", "method", "paper_baseline", "max_ratio", "rms_ratio")
 
 
 def json_rows(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -348,6 +356,8 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
                     help="run each row on N noise seeds; bench.md shows median [min, max] (default 1)")
     ap.add_argument("--stall-timeout", type=float, default=600.0, metavar="S",
                     help="give up when no run has finished for this long (default 600 s)")
+    ap.add_argument("--ray", default=None, metavar="ADDRESS",
+                    help=f"run the rows as Ray tasks on this cluster ({AUTO}: a local one for the bench; needs the [ray] extra)")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -360,6 +370,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     if not a.stall_timeout > 0.0:
         print(f"hil: bench: --stall-timeout {a.stall_timeout}: expected a number of seconds > 0", file=sys.stderr)
+        return 2
+    if a.ray is not None and (missing := ray_missing()) is not None:
+        print(f"hil: bench: {missing}", file=sys.stderr)
         return 2
     names = [c for c in (a.controllers or "").split(",") if c] or None
     try:
@@ -379,12 +392,13 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def bench(rigs: Sequence[str] | None = None, *, controllers: Sequence[str] | None = None, out: str = "bench",
           jobs: int | None = None, plots: bool = True, stall_timeout_s: float = 600.0,
-          progress: Progress | None = None, seeds: int = 1) -> tuple[list[dict[str, Any]], str, float]:
+          progress: Progress | None = None, seeds: int = 1, ray: str | None = None) -> tuple[list[dict[str, Any]], str, float]:
     """Run a bench into ``out``, its directory locked: (the rows, the path of ``bench.md``, wall time s).
 
     ``rigs`` default every ``deploy/rigs/*.toml`` with a ``[bench]`` table; ``controllers`` their
     ``[controllers.<name>]`` keys (default all; the baseline always runs); ``jobs`` the parallel
-    runs (default the machine's cores).
+    runs (default the machine's cores); ``ray`` a Ray cluster's address, or ``auto`` for a local
+    one, to run the rows on instead of the local pool (``hil.benchmark.ray_pool``).
 
     Raises:
         ConfigError: no rig with a bench, a bad ``[bench]`` table, or ``out`` in use by another bench.
@@ -405,7 +419,12 @@ def bench(rigs: Sequence[str] | None = None, *, controllers: Sequence[str] | Non
         planned = plan(rigs, controllers, out, seeds)
         benches = {c.name: c.bench for c in (load_config(r) for r in rigs)}
         t0 = time.perf_counter()
-        rows = run_bench(planned, workers, progress, stall_timeout_s=stall_timeout_s)
+        if ray is None:
+            rows = run_bench(planned, workers, progress, stall_timeout_s=stall_timeout_s)
+        else:
+            rows = run_on_ray(planned, ray, workers, progress, stall_timeout_s=stall_timeout_s, run=run_job,
+                              init=_worker_init, interrupted=Interrupted,
+                              shm_prefix=f"{os.environ.get(SHM_PREFIX_ENV, 'hil')}-bench{os.getpid()}")
         wall = time.perf_counter() - t0
         annotate(rows, benches)  # type: ignore[arg-type]
         shown = spread_rows(rows)  # one row per rig, scenario and controller: medians and spreads over the seeds
@@ -434,7 +453,7 @@ def _bench(a: argparse.Namespace, rigs: list[str], names: list[str] | None) -> i
     with Progress("bench", n_jobs) as prog:
         try:
             rows, md, wall = bench(rigs, controllers=names, out=a.out, jobs=a.jobs, plots=not a.no_plots,
-                                   stall_timeout_s=a.stall_timeout, progress=prog, seeds=a.seeds)
+                                   stall_timeout_s=a.stall_timeout, progress=prog, seeds=a.seeds, ray=a.ray)
         except ConfigError as err:
             print(f"hil: config error: {err}", file=sys.stderr)
             return 2
@@ -447,7 +466,7 @@ def _bench(a: argparse.Namespace, rigs: list[str], names: list[str] | None) -> i
     if a.json:
         with open(a.json, "w", encoding="utf-8") as fh:
             json.dump(json_rows(rows), fh, indent=1, default=_json_default)
-    print(f"hil: bench: {len(rows)} runs in {wall:.1f} s ({a.jobs} jobs): {md}")
+    print(f"hil: bench: {len(rows)} runs in {wall:.1f} s ({f'ray {a.ray}' if a.ray else f'{a.jobs} jobs'}): {md}")
     faulted = [r for r in rows if r.get("status") != 0 or r.get("fault")]
     if rows and len(faulted) == len(rows):
         first = faulted[0]
