@@ -34,6 +34,9 @@ Decisions taken here:
   blocking call whose process may run no other Python thread in real time. It is closed before
   that rate's rows are printed, so a terminal shows the bar's line and then the rows.
 * Runs at one rate are 0.5 s apart (as before), the Foxglove run after the plain rig run.
+* ``tick p50 µs`` (JSON ``tick_p50_us``) is the p50 of the clock's execution histogram of the same
+  run: wake-up to the tick's sample pushed, the figure the loop publishes as ``exec_us`` (1 µs bins,
+  the bin's upper edge). The bare loop's is the clock's own cost per tick, the floor under the rig's.
 * Each rate is applied as ``--set rig.rate_hz=...``, so the rig is checked at that rate as its file
   would be (a config error, exit 2); a rig run that ends in a fault raises RuntimeError, which
   ``hil perf loop`` prints as one line with exit 1 (it measured nothing), never a traceback.
@@ -53,6 +56,7 @@ from hil.runtime.clock import RealtimeClock
 from hil.config.load import load_config
 from hil.tools.progress import Progress
 from hil.system.rt import restore_after_realtime, setup_realtime
+from hil.system.rt_throttle import read_rt_throttle, rt_throttle_finding
 
 
 def _free_tcp_port() -> int:
@@ -74,7 +78,8 @@ def bare_loop(rate_hz: float, seconds: float, spin_fraction: float) -> dict[str,
             clock.tick_done()
     finally:
         restore_after_realtime()
-    return {"ticks": clock.ticks, "misses": clock.misses, "period_s": clock.period_s, "lateness_us": clock.lateness.summary()}
+    return {"ticks": clock.ticks, "misses": clock.misses, "period_s": clock.period_s, "lateness_us": clock.lateness.summary(),
+            "exec_us": clock.execution.summary()}
 
 
 def rig_loop(rig_path: str, rate_hz: float, seconds: float, *, foxglove: bool = False) -> dict[str, Any]:
@@ -150,6 +155,8 @@ def _figures(rate_hz: float, name: str, r: dict[str, Any]) -> dict[str, Any]:
         "p99_frac": r["lateness_us"]["p99"] / period_us,
         "p999_frac": r["lateness_us"]["p999"] / period_us,
         "max_frac": r["lateness_us"]["max"] / period_us,
+        # the tick's own time (wake-up to the sample pushed), the clock's execution histogram of the same run
+        "tick_p50_us": r["exec_us"]["p50"],
     }
 
 
@@ -163,7 +170,7 @@ def _ratio(a: float, b: float, floor: float) -> float:
 
 def _row_text(rate: float, f: dict[str, Any], width: int) -> str:
     return (f"{rate:8g} {f['loop']:>{width}} {f['ticks']:7d} {f['misses']:6d} {f['miss_rate']:10.5f} "
-            f"{f['p99_frac']:8.4f} {f['p999_frac']:8.4f} {f['max_frac']:8.4f}")
+            f"{f['p99_frac']:8.4f} {f['p999_frac']:8.4f} {f['max_frac']:8.4f} {f['tick_p50_us']:12.1f}")
 
 
 def _ratio_text(rate: float, f: dict[str, Any], bare: dict[str, Any], width: int, what: str) -> str:
@@ -199,7 +206,7 @@ def perf_loop(rig_path: str, rates: list[float], seconds: float, json_path: str 
     width = max(10, len(fox_name)) if foxglove else 10
     print(f"hil perf loop: rig {cfg.name} ({rig_path}), {seconds:g} s per loop and rate, {os.cpu_count()} CPUs, "
           f"spin {cfg.spin_fraction:g} of the period" + (", Foxglove client attached to the third loop" if foxglove else ""))
-    print(f"{'rate_hz':>8} {'loop':>{width}} {'ticks':>7} {'misses':>6} {'miss_rate':>10} {'p99/T':>8} {'p99.9/T':>8} {'max/T':>8}")
+    print(f"{'rate_hz':>8} {'loop':>{width}} {'ticks':>7} {'misses':>6} {'miss_rate':>10} {'p99/T':>8} {'p99.9/T':>8} {'max/T':>8} {'tick p50 µs':>12}")
     n_loops = 3 if foxglove else 2
     for rate in rates:
         fox: dict[str, Any] | None = None
@@ -209,7 +216,7 @@ def perf_loop(rig_path: str, rates: list[float], seconds: float, json_path: str 
             bare = _figures(rate, "bare", bare_loop(rate, seconds, cfg.spin_fraction))
             bar.update(1)
             time.sleep(0.5)
-            rig = _figures(rate, cfg.name, rig_loop(rig_path, rate, seconds))
+            rig = _figures(rate, cfg.name, rig_report := rig_loop(rig_path, rate, seconds))
             bar.update(2)
             if foxglove:
                 time.sleep(0.5)
@@ -223,13 +230,15 @@ def perf_loop(rig_path: str, rates: list[float], seconds: float, json_path: str 
             rows.append(f)
             print(_row_text(rate, f, width))
         print(_ratio_text(rate, rig, bare, width, "rig/bare"))
+        load = rig_report["loop_cpu_s"] / max(rig_report["loop_wall_s"], 1e-9)  # the loop's share of its core
+        print(f"{rate:8g} {'throttle':>{width}}   RT throttle {rt_throttle_finding(read_rt_throttle(), rate, load=load)}")
         if fox is not None:
             print(_ratio_text(rate, fox, bare, width, "rig+foxglove/bare"))
             by_topic = ", ".join(f"{t} {n}" for t, n in sorted(client.counts.items()))
             print(f"{rate:8g} {'client':>{width}}   {client.total} messages received ({by_topic}), "
                   f"first /telemetry tick {client.first_tick}")
     if json_path:
-        keys = ("rate_hz", "loop", "miss_rate", "p99_frac", "p999_frac")
+        keys = ("rate_hz", "loop", "miss_rate", "p99_frac", "p999_frac", "tick_p50_us")
         extra = ("client_messages", "client_first_tick")
         with open(json_path, "w") as fh:
             json.dump([{k: r[k] for k in (*keys, *extra) if k in r} for r in rows], fh, indent=2)
