@@ -28,6 +28,9 @@ Decisions taken here:
   device that cannot be read at all raises.
 * ``write`` takes only names from ``command_interfaces``; an unknown name is a ``ValueError``
   (a wiring bug of the rig, not a device failure).
+* ``read`` and ``write`` do ``_wrap``'s error wrapping inline (the same messages): they run once
+  a tick for every device, and at 10 kHz (seed 003) a call frame per device and tick is a
+  measurable part of the tick (issue 18). The other lifecycle calls keep ``_wrap``.
 """
 from __future__ import annotations
 
@@ -229,7 +232,13 @@ class Device(ABC):
         Raises:
             DeviceError: the device cannot be read at all.
         """
-        return self._wrap("read", self._read, now_s)
+        # ``_wrap`` inlined: one call frame less on every device's per-tick read (issue 18)
+        try:
+            return self._read(now_s)
+        except DeviceError:
+            raise
+        except Exception as err:  # noqa: BLE001 - one error type for the loop, naming the device
+            raise DeviceError(f"read: {type(err).__name__}: {err}", device=self.name) from err
 
     def write(self, values: Mapping[str, float]) -> None:
         """This tick's commands, by command interface name (non-blocking).
@@ -238,11 +247,17 @@ class Device(ABC):
             ValueError: a name this kind does not take.
             DeviceError: the device cannot be written.
         """
+        names = self.command_interfaces
         for k in values:
-            if k not in self.command_interfaces:
+            if k not in names:
                 raise ValueError(f"{self.name}: no command interface {k!r}: a {self.kind} takes "
-                                 f"{', '.join(self.command_interfaces) or 'no commands'}")
-        self._wrap("write", self._write, values)
+                                 f"{', '.join(names) or 'no commands'}")
+        try:  # ``_wrap`` inlined, as in ``read``
+            self._write(values)
+        except DeviceError:
+            raise
+        except Exception as err:  # noqa: BLE001
+            raise DeviceError(f"write: {type(err).__name__}: {err}", device=self.name) from err
 
     def deactivate(self, wait_cycle: WaitCycle) -> tuple[DeviceError, ...]:
         """Bring the device to rest (a drive disabled, a sensor stopped). Never raises.

@@ -31,7 +31,16 @@ Decisions taken here:
   (a DAQ's DAC holds its last value; guessing a "hold" level from the position monitor would move
   the stage if the amplifier's own set value is not the rig's ``ao_offset_m``).
 * ``fresh``: the AI task's ``in_stream.total_samp_per_chan_acquired``, read before each ``read``,
-  grew since the last one (assumed readable in HWTSP; the twin serves it).
+  grew since the last one (assumed readable in HWTSP; the twin serves it). Where this DAQ's own
+  ``sample_clock_waiter`` paces the loop, the waits say it instead, with no DAQmx call (on hardware
+  a ctypes call, on the twin ~1 µs; issue 18): a wait that returned (on time or late) means a
+  clock edge no earlier read got (in HWTSP a wait and a read both take the newest clock; the twin
+  does the same). A wait that raised anything but a late error puts ``read`` back on the count.
+  Lockstep takes no waiter (its clock is virtual): its bytes do not change.
+* ``read`` refills one ``Reading`` kept by the device rather than building one a tick: every
+  consumer (``RigDevices``, the probe, the tests) takes what it needs before the next ``read``, so
+  a reading is valid until then. The scales' factors are plain floats applied in
+  ``LinearScale``'s order (the same bits).
 * Every tick reads and writes through nidaqmx's stream reader and writer into two float64 arrays
   made at ``activate``: nidaqmx's ``Task.read`` asks DAQmx for the channels to read and their
   type (attribute calls) and builds a numpy array and a list at every call, ``Task.write`` the
@@ -164,6 +173,15 @@ class DaqmxDevice(Device):
         self._daq_error: Any = getattr(getattr(api, "errors", None), "DaqError", None)
         self._acquired = 0
         self._last_V: float | None = None
+        # the per-tick arithmetic's constants, as LinearScale applies them (si = offset + per_V * V)
+        self._pos_k, self._pos_b = s.ai_position_m_per_V, s.ai_position_offset_m
+        self._force_k, self._force_b = s.ai_force_N_per_V, s.ai_force_offset_N
+        self._ao_k, self._ao_b = s.ao_m_per_V, s.ao_offset_m
+        self._timeout_s = s.timeout_s
+        self._reading = Reading({"position": math.nan, "force.x": math.nan})  # refilled by each read
+        self._paced = False  # the loop waits on this DAQ's sample clock: freshness from the waits
+        self._clocks_waited = 0  # sample clocks the waiter returned for since activate
+        self._clocks_read = 0  # ... of which the last read had seen
 
     @classmethod
     def from_url(cls, name: str, url: str, settings: Any = None) -> DaqmxDevice:
@@ -249,26 +267,37 @@ class DaqmxDevice(Device):
         self._call("start (AI)", self._ai.start)
         self._acquired = int(self._call("in_stream.total_samp_per_chan_acquired", getattr, self._ai.in_stream,
                                         "total_samp_per_chan_acquired"))
+        self._clocks_waited = self._clocks_read = 0
 
     def _read(self, now_s: float) -> Reading:
         if self._ai is None:
             raise DeviceStateError("read() before activate()", device=self.name)
-        s, buf = self.settings, self._in
+        buf = self._in
+        if self._paced:  # the waits say it (see "Decisions taken here")
+            acquired = self._clocks_waited
+            last = self._clocks_read
+        else:
+            try:
+                acquired = self._ai.in_stream.total_samp_per_chan_acquired
+            except self._daq_error as err:
+                raise self._error("in_stream.total_samp_per_chan_acquired", err) from err
+            last = self._acquired
         try:
-            acquired = self._ai.in_stream.total_samp_per_chan_acquired
-        except self._daq_error as err:
-            raise self._error("in_stream.total_samp_per_chan_acquired", err) from err
-        try:
-            self._reader.read_one_sample(buf, timeout=s.timeout_s)
+            self._reader.read_one_sample(buf, timeout=self._timeout_s)
         except self._daq_error as err:
             raise self._error("read_one_sample (AI)", err) from err
-        pos_V, force_V = float(buf[0]), float(buf[1])
-        fresh = acquired > self._acquired
-        self._acquired = max(self._acquired, acquired)
-        pos_m, force_N = self._pos_scale.to_si(pos_V), self._force_scale.to_si(force_V)
+        pos_V, force_V = buf.tolist()  # Python floats, as float(buf[i]) gave, in one call
+        fresh = acquired > last
+        if fresh:
+            if self._paced:
+                self._clocks_read = acquired
+            else:
+                self._acquired = acquired
+        pos_m, force_N = self._pos_b + self._pos_k * pos_V, self._force_b + self._force_k * force_V
         problem = None
         lo, hi = self._rails
         if not (lo < pos_V < hi and lo < force_V < hi):
+            s = self.settings
             for chan, v in ((s.ai_position_channel, pos_V), (s.ai_force_channel, force_V)):
                 end = ch.rail(v, s.ai_min_V, s.ai_max_V)
                 if end is not None:
@@ -276,10 +305,17 @@ class DaqmxDevice(Device):
                     if chan == s.ai_force_channel:
                         problem += f" (a force at or beyond the probe's range ±{s.force_range_N:g} N)"
                     break
-        if problem is None and not abs(force_N) <= s.force_range_N:
+        if problem is None and not abs(force_N) <= self.settings.force_range_N:
+            s = self.settings
             problem = (f"force.x = {force_N:.4g} N on {s.ai_force_channel}: beyond the probe's range "
                        f"±{s.force_range_N:g} N")
-        return Reading({"position": pos_m, "force.x": force_N}, fresh=fresh, problem=problem)
+        r = self._reading
+        values = r.values
+        values["position"] = pos_m
+        values["force.x"] = force_N
+        r.fresh = fresh
+        r.problem = problem
+        return r
 
     def write(self, values: Mapping[str, float]) -> None:
         """Command the stage position (m) through the output scale.
@@ -292,7 +328,7 @@ class DaqmxDevice(Device):
         x = values.get("position")
         if x is not None:
             s = self.settings
-            v = self._ao_scale.to_volts(x) if math.isfinite(x) else math.nan
+            v = (x - self._ao_b) / self._ao_k if math.isfinite(x) else math.nan  # LinearScale.to_volts
             if not s.ao_min_V <= v <= s.ao_max_V:
                 lo, hi = self._ao_scale.to_si(s.ao_min_V), self._ao_scale.to_si(s.ao_max_V)
                 raise ValueError(f"{self.name}: position = {x!r} m needs {v:.4g} V on {s.ao_channel}: expected a "
@@ -302,10 +338,10 @@ class DaqmxDevice(Device):
     def _write(self, values: Mapping[str, float]) -> None:
         if self._ao is None:
             raise DeviceStateError("write() before activate()", device=self.name)
-        v = self._ao_scale.to_volts(values["position"])
+        v = (values["position"] - self._ao_b) / self._ao_k  # LinearScale.to_volts, inlined
         self._out[0] = v
         try:
-            self._writer.write_one_sample(self._out, timeout=self.settings.timeout_s)
+            self._writer.write_one_sample(self._out, timeout=self._timeout_s)
         except self._daq_error as err:
             raise self._error("write_one_sample (AO)", err) from err
         self._last_V = v
@@ -314,7 +350,8 @@ class DaqmxDevice(Device):
         """The wait on the DAQ's sample clock for ``hil.runtime.clock_device.DeviceClock`` (after ``activate``).
 
         The callable blocks until the next sample clock (at most ``timeout_s``) and returns True
-        when the loop was late: one or more sample clocks passed since the previous wait.
+        when the loop was late: one or more sample clocks passed since the previous wait. From
+        this call on, ``read`` takes its freshness from these waits (see "Decisions taken here").
 
         Raises:
             DeviceStateError: before ``activate``.
@@ -322,20 +359,37 @@ class DaqmxDevice(Device):
         if self._ai is None:
             raise DeviceStateError("sample_clock_waiter() before activate()", device=self.name)
         task, timeout_s = self._ai, self.settings.timeout_s
+        self._paced = True
+        self._clocks_read = self._clocks_waited
 
         def wait_for_sample() -> bool:
             try:
-                return _wait_for_next_sample_clock(task, timeout_s)
+                late = _wait_for_next_sample_clock(task, timeout_s)
+                self._clocks_waited += 1
+                return late
             except self._api.errors.DaqError as err:
                 if int(getattr(err, "error_code", 0)) in ch.LATE_WAIT_CODES:
+                    self._clocks_waited += 1  # the clock came, late: its sample is new
                     return True
+                self._unpace()
                 if int(getattr(err, "error_code", 0)) == ch.SAMPLES_NOT_YET_AVAILABLE:
                     raise DeviceTimeoutError(f"wait_for_next_sample_clock: no sample clock within {timeout_s:g} s "
                                              f"(DAQmx error {ch.describe(ch.SAMPLES_NOT_YET_AVAILABLE)})",
                                              device=self.name) from err
                 raise self._error("wait_for_next_sample_clock", err) from err
+            except BaseException:
+                self._unpace()
+                raise
 
         return wait_for_sample
+
+    def _unpace(self) -> None:
+        """The waits no longer pace the loop (one raised): ``read`` goes back to the acquired count."""
+        self._paced = False
+        try:  # the count from here on, so the next read is fresh only for a newer sample
+            self._acquired = int(self._ai.in_stream.total_samp_per_chan_acquired)
+        except Exception:  # noqa: BLE001 - a DAQ that cannot say fails the next read, which reports it
+            pass
 
     def _deactivate(self, wait_cycle: WaitCycle) -> list[DeviceError]:
         problems: list[DeviceError] = []

@@ -38,6 +38,13 @@ Decisions taken here:
   without the retract); from then on the clock paces the loop on its perf_counter grid itself
   (sleeping to each slot), so the retract gets its ticks at the same period. ``failure`` keeps
   the exception.
+* What the tick does not need before its work is done after it (issue 18: at 10 kHz the wait's
+  bookkeeping after the wake-up was 1-2 µs that delayed the DAQ's read): ``wait`` computes only
+  what the tick uses (its time, lateness, lost slots, the gap) and keeps the lateness pending;
+  ``tick_done`` (after the execution time is taken) adds it to the histogram and refits the grid.
+  The refit takes effect from the next wait, as before, so the figures are the same; a caller
+  that never calls ``tick_done`` has the pending lateness accounted at its next ``wait`` (before
+  it blocks) or when it reads ``lateness``.
 """
 from __future__ import annotations
 
@@ -57,7 +64,7 @@ class DeviceClock:
         period_s: the device's sample period, s.
         ticks: ticks run.
         misses: sample slots lost (estimated from the gap when the device reports late).
-        lateness: wake-up lateness against the refitted grid, µs.
+        lateness: wake-up lateness against the refitted grid, µs (a property: the pending tick's is added first).
         execution: wake-up to ``tick_done``, µs.
         last_gap_s: wall time between this tick's wake and the previous one (or ``start``), s.
         last_lost: slots this tick's wait lost.
@@ -81,8 +88,9 @@ class DeviceClock:
         self._ns = clock_ns
         self.ticks = 0
         self.misses = 0
-        self.lateness = TickHistogram()
+        self._lateness = TickHistogram()
         self.execution = TickHistogram()
+        self._pending_ns: float | None = None  # this tick's lateness, accounted at tick_done
         self.last_gap_s = self.period_s
         self.last_lost = 0
         self._samples = 0  # sample slots since start, lost ones included
@@ -93,6 +101,8 @@ class DeviceClock:
 
     def start(self) -> None:
         """Begin counting; the first ``wait`` anchors the lateness grid."""
+        if self._pending_ns is not None:  # a tick before a restart is booked as it was counted
+            self._account()
         self.ticks = 0
         self._samples = 0
         self._grid0_ns = None
@@ -105,6 +115,8 @@ class DeviceClock:
         Raises:
             Exception: what the device's wait raised, the first time only (then software pacing).
         """
+        if self._pending_ns is not None:  # the last tick's bookkeeping, where tick_done did not do it
+            self._account()
         if self.failure is not None:
             late = self._sleep_to_next_slot()
         else:
@@ -133,17 +145,32 @@ class DeviceClock:
             self._grid0_ns += late_ns
             late_ns = 0.0
         self.misses += lost
-        if late_ns < self._window_min_ns:
-            self._window_min_ns = late_ns
-        if self.ticks % REFIT_TICKS == REFIT_TICKS - 1:
-            self._grid0_ns += self._window_min_ns
-            self._window_min_ns = float("inf")
-        self.lateness.add(late_ns * 1e-3)
         self.last_gap_s = (now - self._tick_start_ns) * 1e-9
         self.last_lost = lost
         self._tick_start_ns = now
         self.ticks += 1
+        self._pending_ns = late_ns
         return late_ns * 1e-9
+
+    def _account(self) -> None:
+        """The pending tick's lateness into the histogram and the refit window (see "Decisions taken here")."""
+        late_ns = self._pending_ns
+        assert late_ns is not None
+        self._pending_ns = None
+        if late_ns < self._window_min_ns:
+            self._window_min_ns = late_ns
+        if (self.ticks - 1) % REFIT_TICKS == REFIT_TICKS - 1:  # the tick's index, as counted before its wait
+            assert self._grid0_ns is not None
+            self._grid0_ns += self._window_min_ns
+            self._window_min_ns = float("inf")
+        self._lateness.add(late_ns * 1e-3)
+
+    @property
+    def lateness(self) -> TickHistogram:
+        """Wake-up lateness against the refitted grid, µs (the pending tick's included)."""
+        if self._pending_ns is not None:
+            self._account()
+        return self._lateness
 
     def _sleep_to_next_slot(self) -> bool:
         """After a failed wait: sleep to the grid's next slot (True when it had passed already)."""
@@ -160,5 +187,14 @@ class DeviceClock:
         return self._samples * self.period_s
 
     def tick_done(self) -> None:
-        """The tick's work is done: its execution time goes into the histogram."""
+        """The tick's work is done: its execution time goes into the histogram, then the wait's deferred bookkeeping."""
         self.execution.add((self._ns() - self._tick_start_ns) * 1e-3)
+        late_ns = self._pending_ns
+        if late_ns is not None:  # ``_account``, inline: this runs every tick
+            self._pending_ns = None
+            if late_ns < self._window_min_ns:
+                self._window_min_ns = late_ns
+            if (self.ticks - 1) % REFIT_TICKS == REFIT_TICKS - 1:
+                self._grid0_ns += self._window_min_ns  # type: ignore[operator]
+                self._window_min_ns = float("inf")
+            self._lateness.add(late_ns * 1e-3)
