@@ -100,3 +100,59 @@ def test_a_recording_on_numba_names_it(tmp_path: Path, choose) -> None:  # type:
     assert run(rig(), lockstep=True, duration_s=0.1, record_path=str(path),
                out=io.StringIO()) == EXIT_OK
     assert json.loads(read_recording(path).rerun["plant_backend"]) == "numba"
+
+
+def _piezo_run(steps: int = 6000) -> tuple[list[tuple[float, ...]], list[float]]:
+    """Seed 003's plant driven into the surface, pressed and pulled off it, a period at a time."""
+    import math
+
+    from sim_devices.plants.piezo import PiezoProbePlant
+
+    plant = PiezoProbePlant(seed=3, x0_m=8e-6)
+    out = []
+    for k in range(steps):
+        plant.step(12.5e-6 + 5e-6 * math.sin(k * 2 * math.pi / 2000))
+        out.append((plant._sp, plant.true_stage_m, plant._v_s, plant.true_tip_m, plant._v_p,
+                    float(plant.true_in_contact), plant.true_env_force_N, *plant.measure()))
+    return out, list(plant.true_pull_off_events_N)
+
+
+def test_the_piezo_kernel_is_the_plants_python_loop(choose) -> None:  # type: ignore[no-untyped-def]
+    """``compiled.python_piezo_steps`` (what numba compiles) gives the Python step's floats, breaks included."""
+    import math
+
+    from sim_devices.plants.piezo import PiezoProbePlant
+
+    choose("python")
+    plant = PiezoProbePlant(seed=1, x0_m=8e-6)
+    par = [0.0] * len(compiled.PIEZO_PARAMS)
+    state = [plant._sp, plant.true_stage_m, plant._v_s, plant.true_tip_m, plant._v_p, 0.0, 0.0]
+    events = [0.0] * plant._n_sub
+    breaks: list[float] = []
+    for k in range(6000):
+        target = 12.5e-6 + 5e-6 * math.sin(k * 2 * math.pi / 2000)
+        par[:] = (target, plant._h, plant._v_max * plant._h, plant.probe_stiffness_N_per_m, plant._d_m, plant._m_m,
+                  plant.true_env_stiffness_N_per_m, plant._d_e, plant.true_surface_m, plant._w2_s, plant._c_s,
+                  plant.pull_off_N)
+        n = compiled.python_piezo_steps(plant._n_sub, par, state, events)
+        breaks.extend(events[:n])
+        plant.step(target)
+        assert state == [plant._sp, plant.true_stage_m, plant._v_s, plant.true_tip_m, plant._v_p,
+                         float(plant.true_in_contact), plant.true_env_force_N]
+    assert breaks == plant.true_pull_off_events_N and len(breaks) >= 2  # it touched, stuck and broke free
+
+
+def test_the_python_backend_compiles_no_piezo_step(choose) -> None:  # type: ignore[no-untyped-def]
+    choose("python")
+    assert compiled.piezo_steps() is None
+
+
+@needs_numba
+def test_the_numba_piezo_step_gives_the_python_floats(choose) -> None:  # type: ignore[no-untyped-def]
+    """Seed 003's plant on both backends: the same states, readings and pull-off forces, bit for bit."""
+    choose("python")
+    ref = _piezo_run()
+    choose("numba")
+    assert compiled.piezo_steps() is not None
+    got = _piezo_run()
+    assert got == ref and len(ref[1]) >= 2

@@ -130,6 +130,9 @@ class InProcessBus(can.BusABC):
                 msg = q.popleft()
                 if self._matches_filters(msg):
                     return msg
+        if not q and self._open and timeout is not None and timeout <= 0:
+            # the poll that ends every drain: BusABC.recv returns None at once here, after two clock reads
+            return None
         return super().recv(timeout)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:

@@ -365,12 +365,14 @@ class Cia402CanDriver(Device, NodeLink):
         problem = self._check_emcy_and_heartbeat(now_s)
         fresh = self._tpdo1_seen != self._tpdo1_used
         self._tpdo1_used = self._tpdo1_seen
-        tpdo1, tpdo2 = self._node.tpdo[1], self._node.tpdo[2]
+        if self._tpdo_vars is None:
+            self._bind_pdos()
+        tpdo = self._tpdo_vars
         try:
-            statusword = int(tpdo1["Statusword"].raw)
-            counts = int(tpdo2["Position actual value"].raw)
-            velocity = int(tpdo2["Velocity actual value"].raw)
-            torque = int(tpdo1["Torque actual value"].raw)
+            statusword = int(tpdo["Statusword"].get())
+            counts = int(tpdo["Position actual value"].get())
+            velocity = int(tpdo["Velocity actual value"].get())
+            torque = int(tpdo["Torque actual value"].get())
         except ObjectDictionaryError as err:  # a TPDO of another length than its mapping (line noise, a rogue node)
             raise ProtocolError(f"node {self.node_id}: a TPDO that does not fit its mapping: {err}",
                                 device=self.name) from err

@@ -22,6 +22,7 @@ from canopen.sdo import SdoAbortedError, SdoCommunicationError
 from drivers.base import WaitCycle
 import drivers.cia402.protocol as cop
 import drivers.profiles.cia402 as p402
+from drivers.cia402.bound_pdos import PdoBinding
 from drivers.cia402.sdo import PumpedNode
 from drivers.errors import DeviceError, DeviceStateError, DeviceTimeoutError, ProtocolError
 from drivers.transport import SharedCanBus
@@ -90,6 +91,9 @@ class NodeLink:
     _master_hb_every: int
     _master_hb_cycles: int
     _keepalive_cycles: int
+    #: the per-tick PDO variables, bound by ``_map_pdos`` (None: not yet)
+    _rpdo_vars: PdoBinding | None = None
+    _tpdo_vars: PdoBinding | None = None
 
     # ----- bring-up -----
 
@@ -108,6 +112,13 @@ class NodeLink:
                 self._sdo(f"save of {pdo.name}", pdo.save)
         node.tpdo[1].add_callback(self._on_tpdo1)
         node.tpdo[2].add_callback(self._on_tpdo2)
+        self._bind_pdos()
+
+    def _bind_pdos(self) -> None:
+        """Bind the per-tick PDO variables afresh (``drivers.cia402.bound_pdos``): the mapping changed."""
+        numbers = tuple(n for n, _entries in cop.RPDO_LAYOUT)
+        self._rpdo_vars = PdoBinding(self._node.rpdo, numbers)
+        self._tpdo_vars = PdoBinding(self._node.tpdo, tuple(n for n, _entries in cop.TPDO_LAYOUT))
 
     def _read_identity(self) -> dict[str, str]:
         """0x1018 sub 1-4 as hex texts (``identity``); sub 2-4 left out where the drive has none."""
@@ -255,14 +266,9 @@ class NodeLink:
         self._wait_cycle()
 
     def _rpdo(self, name: str, value: int) -> None:
-        for number in (1, 2):
-            try:
-                var = self._node.rpdo[number][name]
-            except KeyError:
-                continue
-            var.raw = value
-            return
-        raise KeyError(name)
+        if self._rpdo_vars is None:
+            self._bind_pdos()
+        self._rpdo_vars[name].set(value)
 
     def _put(self, controlword: int) -> None:
         self._rpdo("Controlword", controlword)

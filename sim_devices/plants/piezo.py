@@ -34,12 +34,22 @@ damping 2e-3 N·s/m, position noise ±1 nm.
 Integration is semi-implicit Euler at ``dt_s / substeps`` (default 10 µs, about 0.4 rad per
 sub-step at the stiffest contact resonance); every random draw comes from
 ``numpy.random.default_rng(seed)``.
+
+Decisions taken here:
+
+* ``step``'s sub-step loop runs compiled on the numba backend (``sim_devices.plants.compiled``:
+  ``python_piezo_steps``, the same operations in the same order, off by default) and in Python
+  otherwise; both give the same floats (``tests/test_plant_backend.py``). The slew limit is
+  written as the two comparisons ``min``/``max`` make instead of two builtin calls (the same
+  float, signed zeros and NaN included), which was a third of the Python step.
 """
 from __future__ import annotations
 
 import math
 
 import numpy as np
+
+from sim_devices.plants.compiled import piezo_steps
 
 #: seed 003, Sec. V-VI
 SURFACE_M = 12.5e-6
@@ -182,6 +192,8 @@ class PiezoProbePlant:
         self.true_env_force_N = 0.0
         #: the environment force (tension, negative) at each contact break so far, N
         self.true_pull_off_events_N: list[float] = []
+        # the compiled step's parameters, state and contact breaks of one period (compiled.PIEZO_PARAMS)
+        self._kernel_io = (np.zeros(12), np.zeros(7), np.zeros(substeps))
 
     def _draw(self) -> float:
         """Next uniform draw in [-1, 1) from the seeded generator."""
@@ -224,26 +236,44 @@ class PiezoProbePlant:
         w2_s, c_s, pull_off = self._w2_s, self._c_s, self.pull_off_N
         contact = self.true_in_contact
         f_e = 0.0
-        for _ in range(self._n_sub):
-            sp += min(max(target - sp, -dmax), dmax)
-            if not contact and xp >= x_e:
-                contact = True
-            if contact:
-                f_e = k_e * (xp - x_e) + d_e * vp
-                if f_e <= -pull_off:
-                    self.true_pull_off_events_N.append(f_e)
-                    contact = False
+        kernel = piezo_steps()
+        if kernel is not None:  # the same loop compiled (sim_devices.plants.compiled)
+            par, state, events = self._kernel_io
+            # all of them each period: a scenario or a test may move the public ones between steps
+            par[:] = (target, h, dmax, k_m, d_m, m_m, k_e, d_e, x_e, w2_s, c_s, pull_off)
+            state[:] = (sp, xs, vs, xp, vp, 1.0 if contact else 0.0, 0.0)
+            n_events = kernel(self._n_sub, par, state, events)
+            sp, xs, vs, xp, vp, in_contact, f_e = state.tolist()
+            contact = in_contact != 0.0
+            self.true_pull_off_events_N.extend(events[:n_events].tolist())
+        else:
+            for _ in range(self._n_sub):
+                # min(max(d, -dmax), dmax) as the comparisons the builtins make (the second
+                # argument only when strictly past the first): the same float, without two calls
+                d = target - sp
+                if -dmax > d:  # noqa: PLR1730 - the comparisons, not the builtins (above)
+                    d = -dmax
+                if dmax < d:  # noqa: PLR1730
+                    d = dmax
+                sp += d
+                if not contact and xp >= x_e:
+                    contact = True
+                if contact:
+                    f_e = k_e * (xp - x_e) + d_e * vp
+                    if f_e <= -pull_off:
+                        self.true_pull_off_events_N.append(f_e)
+                        contact = False
+                        f_e = 0.0
+                else:
                     f_e = 0.0
-            else:
-                f_e = 0.0
-            # All accelerations from the state at the start of the sub-step: updating the stage
-            # first would make the tip lead it by v*h and fake a deflection force of k_m*v*h.
-            a_s = w2_s * (sp - xs) - c_s * vs
-            a_p = (k_m * (xs - xp) + d_m * (vs - vp) - f_e) / m_m
-            vs += h * a_s
-            vp += h * a_p
-            xs += h * vs
-            xp += h * vp
+                # All accelerations from the state at the start of the sub-step: updating the stage
+                # first would make the tip lead it by v*h and fake a deflection force of k_m*v*h.
+                a_s = w2_s * (sp - xs) - c_s * vs
+                a_p = (k_m * (xs - xp) + d_m * (vs - vp) - f_e) / m_m
+                vs += h * a_s
+                vp += h * a_p
+                xs += h * vs
+                xp += h * vp
         self._sp, self.true_stage_m, self._v_s, self.true_tip_m, self._v_p = sp, xs, vs, xp, vp
         self.true_in_contact = contact
         self.true_env_force_N = f_e

@@ -12,10 +12,14 @@ Decisions taken here (the twin's, not the standard's):
   Substeps of ``substep_s``, semi-implicit Euler.
 * Torque limit: the motor torque is clamped to 0x6072 (per mille of rated) and statusword bit 11
   says so while it clamps.
+* ``hold``: the twin takes one substep function per world step (each of its substeps used to look
+  up the state, mode, targets and limit, which cannot change between two bus services; now once).
+  The arithmetic and its order are ``step``'s, so the floats are the same.
 """
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 from sim_devices.plants.dc_motor import DcMotorAxis
 from sim_devices.twins.cia402_machine import Cia402Device
@@ -62,22 +66,55 @@ class DriveControl:
             target_permille: Target torque (0x6071), per mille of rated.
             limit_Nm: The torque limit (0x6072), N·m.
         """
+        self.hold(dev, csp=csp, cst=cst, target_counts=target_counts, target_permille=target_permille,
+                  limit_Nm=limit_Nm)(dt, force_N)
+
+    def hold(self, dev: Cia402Device, *, csp: bool, cst: bool, target_counts: int, target_permille: int,
+             limit_Nm: float) -> Callable[[float, float], None]:
+        """The substep ``(dt s, force_N N) -> None`` of ``step`` under targets, mode, state and limit held.
+
+        The twin calls it for every substep between two bus services, where none of these can
+        change: what ``step`` would look up per substep (the state's properties, the target angle,
+        the integrator's bounds) is taken once; the arithmetic is ``step``'s, in its order.
+
+        Args:
+            dev: The drive's CiA 402 machine (its state is read now; it is told when the torque clamps).
+            csp: The mode of operation is CSP.
+            cst: The mode of operation is CST.
+            target_counts: Target position (0x607A), counts.
+            target_permille: Target torque (0x6071), per mille of rated.
+            limit_Nm: The torque limit (0x6072), N·m.
+
+        Returns:
+            The substep function.
+        """
         motor, limit = self.motor, limit_Nm
-        demand = 0.0
-        if dev.follows and csp:
-            theta_t = target_counts * 2 * math.pi / self.encoder_counts_per_rev
-            error = theta_t - motor.theta_rad
-            if self._ki > 0 and limit > 0:  # anti-windup: the integral alone never exceeds the torque limit
-                self._integral = max(-limit / self._ki, min(limit / self._ki, self._integral + error * dt))
-            demand = self._kp * error + self._ki * self._integral - self._kd * motor.omega_rad_per_s
-        else:
-            self._integral = 0.0
-        if dev.follows and cst:
-            demand = target_permille / 1000.0 * self.rated_torque_Nm
-        elif dev.quick_stopping and motor.omega_rad_per_s != 0.0:
-            demand = -math.copysign(limit, motor.omega_rad_per_s)
-        torque = max(-limit, min(limit, demand))
-        self.limited = dev.power_on and abs(demand) > limit
-        dev.internal_limit = self.limited
-        self.torque_Nm = torque
-        motor.step(torque, force_N, dt, stop_at_standstill=dev.quick_stopping)
+        follows, quick, power_on = dev.follows, dev.quick_stopping, dev.power_on
+        position_loop, torque_mode = follows and csp, follows and cst
+        theta_t = target_counts * 2 * math.pi / self.encoder_counts_per_rev if position_loop else 0.0
+        kp, ki, kd = self._kp, self._ki, self._kd
+        windup = ki > 0 and limit > 0
+        i_lo, i_hi = (-limit / ki, limit / ki) if windup else (0.0, 0.0)
+        demand_cst = target_permille / 1000.0 * self.rated_torque_Nm if torque_mode else 0.0
+        motor_step = motor.step
+
+        def substep(dt: float, force_N: float) -> None:
+            demand = 0.0
+            if position_loop:
+                error = theta_t - motor.theta_rad
+                if windup:  # anti-windup: the integral alone never exceeds the torque limit
+                    self._integral = max(i_lo, min(i_hi, self._integral + error * dt))
+                demand = kp * error + ki * self._integral - kd * motor.omega_rad_per_s
+            else:
+                self._integral = 0.0
+            if torque_mode:
+                demand = demand_cst
+            elif quick and motor.omega_rad_per_s != 0.0:
+                demand = -math.copysign(limit, motor.omega_rad_per_s)
+            torque = max(-limit, min(limit, demand))
+            self.limited = limited = power_on and abs(demand) > limit
+            dev.internal_limit = limited
+            self.torque_Nm = torque
+            motor_step(torque, force_N, dt, stop_at_standstill=quick)
+
+        return substep

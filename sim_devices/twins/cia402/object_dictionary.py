@@ -4,8 +4,22 @@ pass, and the error register (0x1001) an error code sets.
 
 The dictionary itself is data in ``drivers.cia402.protocol`` (the driver builds its own from the
 same objects); canopen's SDO server stores what the master writes in ``LocalNode.data_store``.
+
+Decisions taken here:
+
+* The PDO configuration is bound once per change of the stored values (``pdo_table``): each valid
+  PDO's COB-ID, transmission record and mapped variables, and, when every mapped object is a
+  plain integer, one ``struct.Struct`` for the whole frame. The exchange unpacks a frame with it
+  in one call, and packs one with it where no mapped object declares a range, instead of looking
+  every entry up per frame; anything else (a range whose breach canopen's ``encode_raw`` logs, a
+  value that does not fit, an entry naming no object) takes the per-entry path of canopen's
+  ``encode_raw``/``decode_raw``, so what is sent, applied, logged and raised is the same either way.
 """
 from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+from typing import Any
 
 import canopen
 from canopen import objectdictionary as od
@@ -19,6 +33,81 @@ _ABORT_NOT_MAPPABLE = 0x06040041
 _ABORT_PDO_LENGTH = 0x06040042
 
 
+@dataclass(frozen=True, slots=True)
+class BoundPdo:
+    """One valid PDO as the stored values configure it, bound for the per-frame exchange.
+
+    Attributes:
+        number: The PDO number (1-4).
+        cob: Its 11-bit COB-ID.
+        trans: Transmission type (communication record sub-index 2).
+        inhibit_100us: Inhibit time (sub-index 3), in 100 µs (TPDOs; 0 for RPDOs).
+        event_timer_ms: Event timer (sub-index 5), ms (TPDOs; 0 for RPDOs).
+        entries: The mapped (index, subindex, bits).
+        length: The bytes the mapping fills (an RPDO shorter than this is refused).
+        variables: The mapped objects, or None when an entry names no object of the dictionary.
+        codec: The whole frame's struct (module docstring) for decoding, or None for the per-entry path.
+        pack: The same struct for encoding where no mapped object declares a range (canopen logs a
+            value outside it), else None.
+        controlword: The controlword (0x6040) is one of the mapped objects.
+    """
+
+    number: int
+    cob: int
+    trans: int
+    inhibit_100us: int
+    event_timer_ms: int
+    entries: tuple[tuple[int, int, int], ...]
+    length: int
+    variables: tuple[od.ODVariable, ...] | None
+    codec: struct.Struct | None
+    pack: struct.Struct | None
+    controlword: bool
+
+    def encode(self, values: list[int]) -> bytes:
+        """The frame carrying ``values`` (one per entry), as canopen's ``encode_raw`` makes it.
+
+        Raises:
+            ValueError: A value does not fit its object's type.
+            KeyError: An entry names no object (the per-entry path's lookup).
+        """
+        if self.pack is not None:
+            try:
+                return self.pack.pack(*values)
+            except struct.error:
+                pass  # the per-entry path raises canopen's own error for it
+        if self.variables is None:
+            raise KeyError(self.entries)
+        return b"".join(var.encode_raw(v) for var, v in zip(self.variables, values))
+
+
+def _bind(number: int, cob: int, record: tuple[int, int, int], entries: tuple[tuple[int, int, int], ...],
+          var: Any) -> BoundPdo:
+    """A ``BoundPdo`` for ``entries``; ``var(index, subindex)`` looks an object up (KeyError: none)."""
+    trans, inhibit, timer = record
+    try:
+        variables: tuple[od.ODVariable, ...] | None = tuple(var(i, s) for i, s, _b in entries)
+    except KeyError:
+        variables = None
+    codec = None
+    ranged = True
+    if variables is not None:
+        formats = []
+        for v, (_i, _s, bits) in zip(variables, entries):
+            st = v.STRUCT_TYPES.get(v.data_type)
+            # "b"/"B" carry no byte order (one byte has none); 24/40/48/56-bit types are no plain struct
+            if (v.data_type not in od.INTEGER_TYPES or type(st) is not struct.Struct or st.size * 8 != bits
+                    or not (st.format.startswith("<") or st.format in ("b", "B"))):
+                break
+            formats.append(st.format.lstrip("<"))
+        else:
+            codec = struct.Struct("<" + "".join(formats))
+            ranged = any(v.min is not None or v.max is not None for v in variables)
+    return BoundPdo(number, cob, trans, inhibit, timer, entries, sum(b for _i, _s, b in entries) // 8, variables, codec,
+                    None if ranged else codec,
+                    any(e[0] == 0x6040 for e in entries))
+
+
 class DriveDictionary:
     """The drive's object dictionary and the values stored in its ``LocalNode``."""
 
@@ -26,6 +115,7 @@ class DriveDictionary:
         self._od = dictionary
         self._node = node
         self._stored_cache: dict[tuple[int, int], int] = {}
+        self._tables: dict[tuple[int, int], tuple[BoundPdo, ...]] = {}
         self._stored_dirty = False
 
     def changed(self) -> None:
@@ -54,6 +144,7 @@ class DriveDictionary:
         # the NMT reset mark the cache dirty); the tick reads it many times per SYNC and substep
         if self._stored_dirty:
             self._stored_cache.clear()
+            self._tables.clear()
             self._stored_dirty = False
         key = (index, subindex)
         v = self._stored_cache.get(key)
@@ -76,6 +167,24 @@ class DriveDictionary:
             entries = tuple(cop.decode_pdo_entry(self.stored(mapping + n - 1, sub)) for sub in range(1, count + 1))
             out[n] = (cob & 0x7FF, entries)
         return out
+
+    def pdo_table(self, comm: int, mapping: int) -> tuple[BoundPdo, ...]:
+        """The valid PDOs of one direction, bound (module docstring); rebuilt after a change."""
+        if self._stored_dirty:
+            self.stored(comm, 1)  # drops every cache
+        table = self._tables.get((comm, mapping))
+        if table is None:
+            tx = comm >= 0x1800
+            bound = []
+            for n, (cob, entries) in self.pdos(comm, mapping).items():
+                trans = self.stored(comm + n - 1, 2)
+                # the inhibit time and event timer only where the exchange reads them: event-driven TPDOs
+                timed = tx and trans in (254, 255)
+                record = (trans, self.stored(comm + n - 1, 3) if timed else 0, self.stored(comm + n - 1, 5) if timed else 0)
+                bound.append(_bind(n, cob, record, entries, self.var))
+            table = tuple(bound)
+            self._tables[(comm, mapping)] = table
+        return table
 
     @staticmethod
     def is_mapping(index: int) -> bool:

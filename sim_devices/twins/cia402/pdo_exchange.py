@@ -11,7 +11,7 @@ from collections.abc import Callable
 import drivers.cia402.protocol as cop
 import drivers.profiles.cia402 as p402
 from sim_devices.twins.cia402.event_pdos import EVENT_TYPES, EventTpdos
-from sim_devices.twins.cia402.object_dictionary import DriveDictionary
+from sim_devices.twins.cia402.object_dictionary import BoundPdo, DriveDictionary
 from sim_devices.twins.cia402.watchdogs import MasterWatchdog
 from sim_devices.twins.cia402_machine import Cia402Device
 
@@ -51,28 +51,32 @@ class PdoExchange:
     def _on_sync(self) -> None:
         self.master_watchdog.synced(self._t_s)
         self._sync_count += 1
-        for n, (_cob, entries) in self._od.pdos(cop.OBJ_RPDO_COMM, cop.OBJ_RPDO_MAP).items():
-            data = self._rpdo_rx.pop(n, None)
+        for pdo in self._od.pdo_table(cop.OBJ_RPDO_COMM, cop.OBJ_RPDO_MAP):
+            data = self._rpdo_rx.pop(pdo.number, None)
             if data is not None:
-                self._apply_rpdo(entries, data)
+                self._apply_rpdo(pdo, data)
         self.device.step(self._cw, self._t_s)
         self._after_device()
         self._check_following()
-        for n, (cob, entries) in self._od.pdos(cop.OBJ_TPDO_COMM, cop.OBJ_TPDO_MAP).items():
-            trans = self._od.stored(cop.OBJ_TPDO_COMM + n - 1, 2)
+        value = self._value
+        for pdo in self._od.pdo_table(cop.OBJ_TPDO_COMM, cop.OBJ_TPDO_MAP):
+            trans = pdo.trans
             every = trans if 1 <= trans <= 240 else 1
             if trans > 240 or self._sync_count % every:
                 continue
-            payload = b"".join(self._od.var(i, s).encode_raw(self._value(i, s)) for i, s, _b in entries)
-            self._send(cob, payload)
+            self._send(pdo.cob, pdo.encode([value(i, s) for i, s, _b in pdo.entries]))
 
-    def _apply_rpdo(self, entries: tuple[tuple[int, int, int], ...], data: bytes) -> bool:
+    def _apply_rpdo(self, pdo: BoundPdo, data: bytes) -> bool:
         """Apply one RPDO's mapped values; False (and EMCY 0x8210) when it is shorter than its mapping."""
-        if len(data) < sum(bits for _i, _s, bits in entries) // 8:
+        if len(data) < pdo.length:
             self._emcy(EMCY_PDO_LENGTH, 0x11)
             return False
+        if pdo.codec is not None:
+            for (index, _s, _b), value in zip(pdo.entries, pdo.codec.unpack_from(data)):
+                self._apply(index, int(value))
+            return True
         offset = 0
-        for index, subindex, bits in entries:
+        for index, subindex, bits in pdo.entries:
             value = self._od.var(index, subindex).decode_raw(data[offset:offset + bits // 8])
             offset += bits // 8
             self._apply(index, int(value))
@@ -90,14 +94,13 @@ class PdoExchange:
         self.device.mode_selected = mode in MODE_NUMBERS.values()  # statusword bit 12 (cia402_machine)
 
     def _send_event_tpdos(self) -> None:
-        for n, (cob, entries) in self._od.pdos(cop.OBJ_TPDO_COMM, cop.OBJ_TPDO_MAP).items():
-            comm = cop.OBJ_TPDO_COMM + n - 1
-            if self._od.stored(comm, 2) not in EVENT_TYPES:
+        for pdo in self._od.pdo_table(cop.OBJ_TPDO_COMM, cop.OBJ_TPDO_MAP):
+            if pdo.trans not in EVENT_TYPES:
                 continue
-            payload = b"".join(self._od.var(i, s).encode_raw(self._value(i, s)) for i, s, _b in entries)
-            if self._events.due(n, payload, self._t_s, event_timer_ms=self._od.stored(comm, 5),
-                                inhibit_100us=self._od.stored(comm, 3)):
-                self._send(cob, payload)
+            payload = pdo.encode([self._value(i, s) for i, s, _b in pdo.entries])
+            if self._events.due(pdo.number, payload, self._t_s, event_timer_ms=pdo.event_timer_ms,
+                                inhibit_100us=pdo.inhibit_100us):
+                self._send(pdo.cob, payload)
 
     def _apply(self, index: int, value: int) -> None:
         if index == p402.OBJ_CONTROLWORD:

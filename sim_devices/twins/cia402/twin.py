@@ -54,6 +54,7 @@ Decisions taken here (the twin's, not the standard's):
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import can
@@ -244,11 +245,13 @@ class Cia402CanTwin(SimControls, PdoExchange):
         if self._sync_count == syncs:  # no SYNC stepped the machine: the drive's own cycle does (module docstring)
             self.device.step(None, t_s)
             self._after_device()
-        while self._t_s < t_s - 1e-12:
-            dt = min(self._substep_s, t_s - self._t_s)
-            self._step_plant(dt, float(external_force_N))
-            self._t_s += dt
-            self._heartbeats()
+        if self._t_s < t_s - 1e-12:
+            substep, force_N, h = self._plant_substep(), float(external_force_N), self._substep_s
+            while self._t_s < t_s - 1e-12:
+                dt = min(h, t_s - self._t_s)
+                substep(dt, force_N)
+                self._t_s += dt
+                self._heartbeats()
         self._t_s = max(self._t_s, t_s)
         if self._nmt == cop.HB_OPERATIONAL:
             self._send_event_tpdos()
@@ -272,15 +275,15 @@ class Cia402CanTwin(SimControls, PdoExchange):
                 if self._nmt in (cop.HB_PRE_OPERATIONAL, cop.HB_OPERATIONAL):
                     self._network.notify(cob, bytearray(data), msg.timestamp)
             elif self._nmt == cop.HB_OPERATIONAL:
-                for n, (cob_id, entries) in self._od.pdos(cop.OBJ_RPDO_COMM, cop.OBJ_RPDO_MAP).items():
-                    if cob != cob_id:
+                for pdo in self._od.pdo_table(cop.OBJ_RPDO_COMM, cop.OBJ_RPDO_MAP):
+                    if cob != pdo.cob:
                         continue
-                    if self._od.stored(cop.OBJ_RPDO_COMM + n - 1, 2) in EVENT_TYPES:  # asynchronous: at once
-                        if self._apply_rpdo(entries, data) and any(e[0] == p402.OBJ_CONTROLWORD for e in entries):
+                    if pdo.trans in EVENT_TYPES:  # asynchronous: at once
+                        if self._apply_rpdo(pdo, data) and pdo.controlword:
                             self.device.step(self._cw, self._t_s)
                             self._after_device()
                     else:
-                        self._rpdo_rx[n] = data
+                        self._rpdo_rx[pdo.number] = data
 
     def close(self) -> None:
         """Shut the twin's bus down. Idempotent."""
@@ -354,11 +357,12 @@ class Cia402CanTwin(SimControls, PdoExchange):
         if window != 0xFFFFFFFF and abs(self._target_counts - self._control.actual_counts()) > window:
             self._fault(FAULT_FOLLOWING_ERROR)
 
-    def _step_plant(self, dt: float, force_N: float) -> None:
+    def _plant_substep(self) -> Callable[[float, float], None]:
+        # between two services nothing the drive control reads can change (DriveControl.hold)
         limit = self._od.stored(p402.OBJ_MAX_TORQUE, 0) * self._permille_Nm
-        self._control.step(dt, force_N, self.device, csp=self._mode == _MODE_NUMBERS["csp"],
-                           cst=self._mode == _MODE_NUMBERS["cst"], target_counts=self._target_counts,
-                           target_permille=self._target_permille, limit_Nm=limit)
+        return self._control.hold(self.device, csp=self._mode == _MODE_NUMBERS["csp"],
+                                  cst=self._mode == _MODE_NUMBERS["cst"], target_counts=self._target_counts,
+                                  target_permille=self._target_permille, limit_Nm=limit)
 
     # ----- the object dictionary -----
 

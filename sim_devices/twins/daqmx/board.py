@@ -40,6 +40,11 @@ Decisions taken here (the twin's, where the sources are silent):
   bring-up; from then on ``set_ai`` takes effect at the next ``tick``.
 * The 16-bit codes span the range with both ends exact (``2**16 - 1`` steps): a clipped input
   reads exactly at its range end.
+* Per-sample work kept lean (lockstep runs 10 kHz rigs as fast as the machine goes): a channel
+  name is parsed once per name (``_channel_index`` is cached; a refusal is not), ``tick`` packs
+  the inputs once into the ring row and copies those bytes to the newest sample inside the same
+  sequence lock, and ``sample(n)`` unpacks only the first ``n`` inputs for a task whose highest
+  channel is ``n - 1``. The bytes in the block and every value read are the same as before.
 """
 from __future__ import annotations
 
@@ -78,6 +83,8 @@ _AO = 336
 _SAMPLE = struct.Struct(f"<Q{N_AI}d")
 _OUTPUT = struct.Struct(f"<Q{N_AO}d")
 _ROW = struct.Struct(f"<{N_AI}d")
+#: the count and the first n inputs of the newest sample, by n
+_SAMPLES = {n: struct.Struct(f"<Q{n}d") for n in range(1, N_AI + 1)}
 _COUNT_ONLY = struct.Struct("<Q")
 _F_OVERRUN, _F_OVERRUN_CODE, _F_UNDERFLOW, _F_UNDERFLOW_CODE, _F_LATE, _F_GONE = range(6)
 _FAULT_INDEX = {"overrun": _F_OVERRUN, "underflow": _F_UNDERFLOW, "late": _F_LATE}
@@ -100,6 +107,7 @@ def _quantise(volts: float, lo: float, hi: float) -> float:
 
 
 @functools.lru_cache(maxsize=256)
+@functools.lru_cache(maxsize=256)  # the world names its channels every step; a refusal is not cached
 def _channel_index(name: str, direction: str, device: str) -> int:
     """``ai3`` / ``Dev1/ai3`` -> 3 on this board, or a DaqError as DAQmx gives."""
     dev, _, chan = name.rpartition("/")
@@ -226,11 +234,14 @@ class SimDaq:
         self._fault(_F_GONE, 1)
 
     def _publish(self, count: int) -> None:
-        u32 = self._u32
-        _ROW.pack_into(self._buf, _RING + (count % RING) * _ROW.size, *self._staged)
+        u32, buf = self._u32, self._buf
+        row = _RING + (count % RING) * _ROW.size
+        _ROW.pack_into(buf, row, *self._staged)
         self._world_seq = (self._world_seq + 1) & 0xFFFFFFFF
         u32[_WORLD // 4] = self._world_seq  # odd: writing
-        _SAMPLE.pack_into(self._buf, _COUNT, count, *self._staged)
+        # the newest sample is the ring row just packed: a copy of its bytes, not a second pack
+        _COUNT_ONLY.pack_into(buf, _COUNT, count)
+        buf[_AI:_AI + _ROW.size] = buf[row:row + _ROW.size]
         self._world_seq = (self._world_seq + 1) & 0xFFFFFFFF
         u32[_WORLD // 4] = self._world_seq
 
@@ -249,9 +260,13 @@ class SimDaq:
         """Sample clocks so far (the counter alone: read every tick, so not the whole sample)."""
         return _seq_read(self._buf, self._u32, _WORLD, _COUNT_ONLY, _COUNT)[0]
 
-    def sample(self) -> tuple[int, tuple[float, ...]]:
-        """(sample clocks so far, the AI volts of the newest one)."""
-        return _seq_read(self._buf, self._u32, _WORLD, _SAMPLE, _COUNT)
+    def sample(self, channels: int = N_AI) -> tuple[int, tuple[float, ...]]:
+        """(sample clocks so far, the AI volts of the newest one: its first ``channels`` inputs).
+
+        A task reads up to its highest input only: a shorter unpack, the same values.
+        """
+        body = _SAMPLES[channels] if 0 < channels < N_AI else _SAMPLE
+        return _seq_read(self._buf, self._u32, _WORLD, body, _COUNT)
 
     def history(self, first: int, last: int) -> list[tuple[float, ...]]:
         """The AI volts of sample clocks ``first`` .. ``last`` (both included) from the ring.

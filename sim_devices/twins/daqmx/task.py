@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 
 from drivers.daqmx import protocol as ch
-from sim_devices.twins.daqmx.board import _CODES, AI_RANGE_V, AO_RANGE_V, _channel_index, _quantise
+from sim_devices.twins.daqmx.board import _CODES, AI_RANGE_V, AO_RANGE_V, N_AI, _channel_index, _quantise
 from sim_devices.twins.daqmx.nidaqmx_names import READ_ALL_AVAILABLE, AcquisitionType, DaqError, TaskMode
 from sim_devices.twins.daqmx.task_parts import (
     _FINITE,
@@ -79,7 +79,8 @@ class SimTask:
         self.out_stream = _OutStream(self)
         self.triggers = SimpleNamespace(start_trigger=_StartTrigger(self))
         self._chans: list[_Chan] = []
-        self._ranges: list[tuple[int, float, float]] = []  # (board index, min V, max V) per channel
+        self._ranges: list[tuple[int, float, float, float]] = []  # (board index, min V, max V, span V) per channel
+        self._ai_span = N_AI
         self._direction: str | None = None
         self._mode: int | None = None  # None: on demand
         self._start_count: int | None = None
@@ -134,7 +135,8 @@ class SimTask:
             new.append(_Chan(index=k, name=label, min_val=float(lo), max_val=float(hi), physical=full))
         self._direction = direction
         self._chans.extend(new)
-        self._ranges = [(c.index, c.min_val, c.max_val) for c in self._chans]
+        self._ranges = [(c.index, c.min_val, c.max_val, c.max_val - c.min_val) for c in self._chans]
+        self._ai_span = max(c.index for c in self._chans) + 1  # the inputs a read unpacks (SimDaq.sample)
         return new
 
     # -- state ----------------------------------------------------------------------------------
@@ -226,7 +228,7 @@ class SimTask:
 
     def _newest(self, timeout: float) -> tuple[float, ...]:
         """The board's newest AI volts for an on-demand or single-point read (real time: after start)."""
-        count, ai = self._api.board.sample()
+        count, ai = self._api.board.sample(self._ai_span)
         assert self._start_count is not None and self._delivered is not None
         if count == self._start_count and self._api.realtime and self._mode == _HWTSP:
             count, ai = self._api._wait_beyond(self._start_count, timeout, self)
@@ -282,10 +284,10 @@ class SimTask:
         if self._mode in (None, _HWTSP):
             ai = self._newest(timeout)
             i = 0
-            for k, lo, hi in self._ranges:  # _quantise inlined (the same operations, so the same bits)
+            for k, lo, hi, span in self._ranges:  # _quantise inlined (the same operations, so the same bits)
                 v = ai[k]
                 v = lo if v != v else v
-                data[i] = lo + round((min(max(v, lo), hi) - lo) / (hi - lo) * _CODES) * (hi - lo) / _CODES
+                data[i] = lo + round((min(max(v, lo), hi) - lo) / span * _CODES) * span / _CODES
                 i += 1
             return
         data[:] = self._samples(1, timeout)[0]
