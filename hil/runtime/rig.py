@@ -26,6 +26,9 @@ Decisions taken here:
   that is dead or wrong meets them: the workspace by the position tolerance, the speed by
   ``DRIVE_SPEED_MARGIN``. They go to the force axis's drive; a motion axis's drive gets none yet
   (its path has no workspace in the config).
+* ``twins = "fast"`` (``hil run --twins fast``, lockstep only): the world makes plain models
+  instead of wire twins (``sim_devices.fast``) and each device is opened as its fast class on its
+  model (``hil.runtime.fast_devices``) instead of its kind's driver; bring-up and the loop are the same.
 * The world process is spawned with the stop signals blocked (``hil.system.signals.children_deaf``):
   a group SIGTERM (``timeout -s TERM``) must leave the world running until the daemon's retract
   and disable are done; the daemon ends it through its pipe. A world whose start failed (no fork,
@@ -43,10 +46,11 @@ from drivers.base import AxisLimits, Device
 from drivers.errors import DeviceError, TransportError
 from hil.config.binding import scenario_for_run
 from hil.config.model import RigConfig
+from hil.runtime.fast_devices import open_fast
 from hil.system.signals import children_deaf
 from sim_devices.faults import FaultSpec
 from sim_devices.twins.base import open_endpoint
-from sim_devices.worlds.base import WorldBase
+from sim_devices.worlds.base import WorldBase, twins_made
 from sim_devices.worlds.process import STATUS_FAULTS_FIRED, STATUS_MAX_LAG_S, STATUS_RESYNCS, STATUS_SIZE, run_world_process
 from sim_devices.worlds.registry import make_world
 
@@ -87,8 +91,11 @@ class Rig:
     """The devices of one rig, opened (``bring_up`` enables them), plus the simulated world if any."""
 
     def __init__(self, cfg: RigConfig, *, lockstep: bool, seed: int | None = None,
-                 faults: tuple[FaultSpec, ...] = ()) -> None:
+                 faults: tuple[FaultSpec, ...] = (), twins: str = "wire") -> None:
         self.cfg = cfg
+        if twins != "wire" and (twins != "fast" or not lockstep):  # hil.launch.run says why first (check_twins)
+            raise ValueError(f"twins = {twins!r}: expected 'wire', or 'fast' in lockstep")
+        self.twins = twins  # "wire" or "fast" (hil.runtime.fast_devices)
         self.lockstep = lockstep
         self.world: WorldBase | None = None
         self.devices: dict[str, Device] = {}
@@ -108,15 +115,19 @@ class Rig:
                     raise TransportError("--lockstep needs a simulated rig (sim:// devices): hardware runs in real time")
                 endpoints: dict[str, Any] = {n: d.url for n, d in cfg.devices.items()}
             elif lockstep:
-                self.world = make_world(scenario_for_run(cfg, seed, faults))
+                with twins_made(twins):
+                    self.world = make_world(scenario_for_run(cfg, seed, faults))
                 endpoints = self.world.endpoints
             else:
                 endpoints = {n: open_endpoint(spec) for n, spec in self._spawn_world(seed, faults).items()}
             limits = drive_limits(cfg)
             for name, dcfg in cfg.devices.items():
+                lim = limits if name == cfg.force_axis.command.device else None
+                if self.world is not None and twins == "fast":  # the fast device on its world's model
+                    self.devices[name] = open_fast(name, dcfg.kind, endpoints[name], dcfg.settings, lim)
+                    continue
                 cls = registry.load(dcfg.kind)
-                self.devices[name] = cls.open(name, endpoints[name], dcfg.settings,
-                                              limits=limits if name == cfg.force_axis.command.device else None)
+                self.devices[name] = cls.open(name, endpoints[name], dcfg.settings, limits=lim)
         except BaseException:
             self.close()
             raise

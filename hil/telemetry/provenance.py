@@ -62,13 +62,14 @@ def project_version() -> str:
 
 
 def rerun_record(cfg: Any, lockstep: bool, seed: int | None, duration_s: float | None,
-                 faults: Sequence[str]) -> dict[str, Any]:
+                 faults: Sequence[str], twins: str = "wire") -> dict[str, Any]:
     """What decides a lockstep run, recorded with it (MCAP metadata ``hil.rerun`` and the rig file
     as an attachment; ``hil rerun`` reads it back):
     the rig file's text and the overrides, the controller and its parameters, the seed, the
-    duration, the injected faults (their ``--fault`` texts), the project's version."""
+    duration, the injected faults (their ``--fault`` texts), the twins (``"wire"``, or ``"fast"``:
+    plain models, ``hil run --twins fast``), the project's version."""
     return {"config": cfg.source, "config_path": cfg.path, "overrides": list(cfg.overrides), "lockstep": lockstep,
-            "seed": seed, "duration_s": duration_s, "faults": list(faults),
+            "seed": seed, "duration_s": duration_s, "faults": list(faults), "twins": twins,
             "controller": cfg.controller, "controller_params": dict(cfg.controller_params),
             "version": _version_once(), "plant_backend": _plant_backend()}
 

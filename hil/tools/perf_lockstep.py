@@ -7,7 +7,7 @@ A second, instrumented run of the same rig and length then splits the tick into 
 time per tick): the simulated world and its twins (``Rig.advance``), the drivers
 (``Device.read`` / ``Device.write``), the controller (``step`` and ``signals``), the sample ring
 (``SampleRing.push``), the recording (``Sidecar.drain``, which in lockstep runs in this process
-every ``hil.launch.LOCKSTEP_DRAIN_TICKS`` ticks) and the rest of the loop (conditioning, safety, mode
+every ``hil.run_services.LOCKSTEP_DRAIN_TICKS`` ticks) and the rest of the loop (conditioning, safety, mode
 logic, bookkeeping: the tick's wall time less the named parts).
 
 Decisions taken here:
@@ -37,6 +37,9 @@ Decisions taken here:
   and an append per tick (~0.2 µs, under 1 % of the default rig's tick), which the multiple
   then includes. Nearest-rank percentiles of the exact times (ns), not the loop histogram's
   1 µs bins; the safe stop's ticks are among them, as in ``sim_s``.
+* ``--twins fast`` measures the same runs on the rig's fast twins (``hil.runtime.fast_devices``): the
+  ``drivers`` part is then the fast devices' ``read`` and ``write`` (they are ``Device`` subclasses,
+  so the same wrappers time them), and ``world`` includes the fast twins' models.
 * A rig whose devices are not all simulated is refused with a ``ConfigError`` naming its path:
   lockstep needs the simulated world.
 """
@@ -79,13 +82,14 @@ def _lockstep_config(rig_path: str) -> RigConfig:
     return dataclasses.replace(cfg, telemetry=dataclasses.replace(cfg.telemetry, enabled=False))
 
 
-def _run_once(cfg: RigConfig, seconds: float, tick_ns: list[int] | None = None) -> dict[str, Any]:
+def _run_once(cfg: RigConfig, seconds: float, tick_ns: list[int] | None = None, twins: str = "wire") -> dict[str, Any]:
     """One lockstep run recording to a temporary file; the run's report plus ``run_wall_s``.
 
     Args:
         cfg: the rig's config (telemetry off).
         seconds: loop time to simulate, s.
         tick_ns: if given, receives the wall time of every tick, ns (``ControlLoop.tick`` wrapped).
+        twins: ``"wire"`` or ``"fast"`` (``hil run --twins``).
 
     Raises:
         RuntimeError: the run did not end normally (its status and fault named).
@@ -100,7 +104,7 @@ def _run_once(cfg: RigConfig, seconds: float, tick_ns: list[int] | None = None) 
             stack.enter_context(_each_call(ControlLoop, "tick", tick_ns))
         t0 = time.perf_counter()
         status = run(cfg, lockstep=True, duration_s=seconds, record_path=os.path.join(d, "perf.mcap"),
-                     out=io.StringIO(), report=report)
+                     out=io.StringIO(), report=report, twins=twins)
         report["run_wall_s"] = time.perf_counter() - t0
         report["record_bytes"] = os.path.getsize(os.path.join(d, "perf.mcap"))
     if status != 0 or "loop_wall_s" not in report:
@@ -193,7 +197,7 @@ def _timer_cost_ns(calls: int = CALIBRATION_CALLS) -> tuple[float, float]:
     return max(0.0, inside - plain), max(0.0, wrapped - inside)
 
 
-def _parts_run(cfg: RigConfig, seconds: float) -> dict[str, float]:
+def _parts_run(cfg: RigConfig, seconds: float, twins: str = "wire") -> dict[str, float]:
     """The instrumented run: µs of wall time per tick, by part (``PARTS``, ``timers``, ``total``)."""
     import controllers
     from drivers.base import Device
@@ -208,7 +212,7 @@ def _parts_run(cfg: RigConfig, seconds: float) -> dict[str, float]:
                                 (ctrl_cls, "step", "controller"), (ctrl_cls, "signals", "controller"),
                                 (SampleRing, "push", "ring"), (Sidecar, "drain", "recording")):
             stack.enter_context(_timed(cls, name, buckets[part]))
-        report = _run_once(cfg, seconds)
+        report = _run_once(cfg, seconds, twins=twins)
     inside_ns, outside_ns = _timer_cost_ns()
     ticks = max(1, report["ticks"])
     out = {p: max(0.0, buckets[p][0] - buckets[p][1] * inside_ns) / 1e3 / ticks for p in PARTS if p != "other"}
@@ -219,16 +223,17 @@ def _parts_run(cfg: RigConfig, seconds: float) -> dict[str, float]:
     return out
 
 
-def measure(rig_path: str, seconds: float = DEFAULT_SECONDS, *, parts: bool = True) -> dict[str, Any]:
+def measure(rig_path: str, seconds: float = DEFAULT_SECONDS, *, parts: bool = True, twins: str = "wire") -> dict[str, Any]:
     """Run the rig in lockstep for ``seconds`` of loop time, recording; the figures as a dict.
 
     Args:
         rig_path: the rig's TOML file (every device simulated).
         seconds: loop time to simulate, s (> 0); the safe stop's ticks come on top.
         parts: also make the instrumented run and return ``parts_us_per_tick``.
+        twins: ``"wire"`` (the protocol twins) or ``"fast"`` (plain models, ``hil run --twins fast``).
 
     Returns:
-        ``rig``, ``rate_hz``, ``sim_s``, ``wall_s``, ``realtime_multiple``, ``ticks``,
+        ``rig``, ``twins``, ``rate_hz``, ``sim_s``, ``wall_s``, ``realtime_multiple``, ``ticks``,
         ``us_per_tick``, ``cpu_s``, ``cpu_multiple``, ``run_wall_s``, ``record_bytes``, ``tick_us_p50`` and
         ``tick_us_p99`` (percentiles of each tick's wall time, world and recording included, µs) and, with ``parts``,
         ``parts_us_per_tick`` (part -> µs per tick: ``PARTS``, ``timers`` and ``total``).
@@ -242,11 +247,11 @@ def measure(rig_path: str, seconds: float = DEFAULT_SECONDS, *, parts: bool = Tr
         raise ValueError(f"seconds = {seconds!r}: expected a positive number of simulated seconds")
     cfg = _lockstep_config(rig_path)
     tick_ns: list[int] = []
-    report = _run_once(cfg, seconds, tick_ns)
+    report = _run_once(cfg, seconds, tick_ns, twins)
     sim_s = report["ticks"] * report["period_s"]
     wall_s, cpu_s = report["loop_wall_s"], report["loop_cpu_s"]
     out: dict[str, Any] = {
-        "rig": cfg.name, "rate_hz": cfg.rate_hz, "sim_s": sim_s, "wall_s": wall_s,
+        "rig": cfg.name, "twins": twins, "rate_hz": cfg.rate_hz, "sim_s": sim_s, "wall_s": wall_s,
         "realtime_multiple": sim_s / wall_s if wall_s > 0 else float("inf"), "ticks": report["ticks"],
         "us_per_tick": wall_s * 1e6 / max(1, report["ticks"]), "cpu_s": cpu_s,
         "cpu_multiple": sim_s / cpu_s if cpu_s > 0 else float("inf"), "run_wall_s": report["run_wall_s"],
@@ -254,12 +259,12 @@ def measure(rig_path: str, seconds: float = DEFAULT_SECONDS, *, parts: bool = Tr
         "tick_us_p50": _percentile_us(tick_ns, 0.5), "tick_us_p99": _percentile_us(tick_ns, 0.99),
     }
     if parts:
-        out["parts_us_per_tick"] = _parts_run(cfg, seconds)
+        out["parts_us_per_tick"] = _parts_run(cfg, seconds, twins)
     return out
 
 
 def perf_lockstep(rig_path: str, seconds: float = DEFAULT_SECONDS, json_path: str | None = None,
-                  *, parts: bool = True, say: Callable[[str], None] = print) -> int:
+                  *, parts: bool = True, say: Callable[[str], None] = print, twins: str = "wire") -> int:
     """``hil perf lockstep``: print (and optionally write as JSON) the rig's lockstep speed.
 
     Args:
@@ -268,6 +273,7 @@ def perf_lockstep(rig_path: str, seconds: float = DEFAULT_SECONDS, json_path: st
         json_path: where to write the figures as JSON, or None.
         parts: also measure the parts of a tick (a second, instrumented run).
         say: where the lines go.
+        twins: ``"wire"`` or ``"fast"`` (``hil run --twins``).
 
     Returns:
         0 (failures raise).
@@ -276,8 +282,8 @@ def perf_lockstep(rig_path: str, seconds: float = DEFAULT_SECONDS, json_path: st
         ConfigError: the rig's config is invalid or not simulated.
         RuntimeError: a run did not end normally.
     """
-    r = measure(rig_path, seconds, parts=parts)
-    say(f"hil perf lockstep: rig {r['rig']} ({rig_path}), {r['rate_hz']:g} Hz, recording on, telemetry off, "
+    r = measure(rig_path, seconds, parts=parts, twins=twins)
+    say(f"hil perf lockstep: rig {r['rig']} ({rig_path}), {r['rate_hz']:g} Hz, {twins} twins, recording on, telemetry off, "
         f"{os.cpu_count()} CPUs")
     say(f"{r['sim_s']:.3f} s simulated ({r['ticks']} ticks) in {r['wall_s']:.3f} s of ticks "
         f"({r['run_wall_s']:.3f} s with bring-up and the file's finish): {r['realtime_multiple']:.1f}x real time, "

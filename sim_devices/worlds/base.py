@@ -13,13 +13,23 @@ Two ways to run it:
   deterministic;
 - real time: ``sim_devices.worlds.process.run_world_process`` runs it in its own process, paced
   by the wall clock, the twins behind OS transports (ptys, shared memory), as hardware would be.
+
+Decisions taken here:
+
+* A world built inside ``twins_made("fast")`` (lockstep only: ``hil run --twins fast``) makes each
+  device's fast twin (``sim_devices.fast``: a plain model without the wire) instead of its wire
+  twin; the plants' worlds step both through the same names. The choice travels in a context
+  variable, not an argument, so no plant's ``build`` and not ``make_world`` changes for it.
 """
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextvars import ContextVar
 from typing import Any
 
+from sim_devices.fast.kinds import make_fast_twin
 from sim_devices.faults import FaultSchedule
 from sim_devices.plants.physics import PositionAxis, make_rng
 from sim_devices.twins.base import TwinHandle, make_twin
@@ -32,6 +42,26 @@ PHYSICS_SUBSTEP_S = 1e-4
 #: sensor samples whose noise is drawn at once (1 s at the 1 kHz device step)
 NOISE_BLOCK = 1000
 _NO_NOISE = (0.0,) * 6
+#: which twins a world being built makes: "wire" (``sim_devices.twins``, the protocols) or "fast"
+#: (``sim_devices.fast``, plain models). A context variable, set by ``twins_made``, so neither the
+#: plants' ``build`` nor ``make_world`` carries an argument only the twins need (decided here).
+TWINS: ContextVar[str] = ContextVar("hil_twins", default="wire")
+
+
+@contextlib.contextmanager
+def twins_made(twins: str) -> Iterator[None]:
+    """Worlds built inside make ``twins`` ("wire" or "fast") twins.
+
+    Raises:
+        ValueError: another value.
+    """
+    if twins not in ("wire", "fast"):
+        raise ValueError(f"twins = {twins!r}: expected 'wire' or 'fast'")
+    token = TWINS.set(twins)
+    try:
+        yield
+    finally:
+        TWINS.reset(token)
 
 
 #: the F/T sensor's static offsets off the force axis (N, N, N, N·m, N·m, N·m): a few hundred grams
@@ -74,9 +104,10 @@ class WorldBase:
         self._shared: dict[str, Any] = {}  # what the twins of this world share (their CAN bus)
 
     def _make_twins(self, offset_N_Nm: tuple[float, ...], params: dict[str, Any] | None = None) -> None:
+        make = make_fast_twin if TWINS.get() == "fast" else make_twin
         try:
             for name, (kind, settings) in self.binding.devices.items():
-                self.twins[name] = make_twin(name, kind, settings, (params or {}).get(name, {}), realtime=self.realtime,
+                self.twins[name] = make(name, kind, settings, (params or {}).get(name, {}), realtime=self.realtime,
                                              seed=self.scenario.seed,
                                              offset_N_Nm=offset_N_Nm if name == self.binding.sensor else (0.0,) * 6,
                                              shared=self._shared)
