@@ -4,7 +4,7 @@
 
     hil run RIG.toml [--lockstep] [--duration S] [--record PATH | --no-record] [--seed N]
                      [--listen EP]... [--connect EP]... [--no-telemetry] [--reset-faults]
-                     [--fault DEVICE:FAULT[=ARG]@SECONDS]... [--set KEY=VALUE]...
+                     [--fault DEVICE:FAULT[=ARG]@SECONDS]... [--set KEY=VALUE]... [--twins wire|fast]
     hil rerun RUN.mcap [--record PATH] [--set KEY=VALUE]...
     hil plot RUN.mcap [--out FILE.png]
     hil bench [--rig FILE]... [--controllers NAMES] [--out DIR] [--json FILE] [--jobs N]
@@ -16,7 +16,7 @@
     hil probe URL [--samples N]
     hil perf loop [--rates 500,1000] [--seconds S] [--json FILE] [--rig RIG.toml] [--foxglove]
     hil perf controllers [--json FILE]
-    hil perf lockstep [--rig RIG.toml] [--seconds S] [--json FILE]
+    hil perf lockstep [--rig RIG.toml] [--seconds S] [--json FILE] [--twins wire|fast]
 
 ``hil run`` never ends in a traceback: a config error is exit 2 with the key named, and anything
 unforeseen is exit 1 with one line naming the exception (the safe stop has run by then: every
@@ -27,10 +27,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import logging
 import sys
 from typing import Any, Sequence
 
 from hil.errors import ConfigError
+from hil.system import log as hil_log
 from hil.tools.args import endpoint, fault, positive_seconds, seed
 
 DEFAULT_RIG = "deploy/rigs/default.toml"
@@ -40,9 +42,16 @@ DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 EXIT_STATUSES = """exit status:
   0  normal end or safe stop (Ctrl-C and every terminating signal)
   1  an unforeseen error (one line naming it)
-  2  a config or usage error, before anything starts
+  2  a config, usage or set-up error (a missing extra: pysoem, nidaqmx), before anything starts
   3  a fault (device, controller, safety limit), after the safe stop where the axis still obeys
   4  the recording/telemetry sidecar failed, or the recording lost samples (a full disk)"""
+
+
+PERF_EXIT_STATUSES = """exit status:
+  0  measured (the figures are printed)
+  1  an unforeseen error, or the Foxglove client received nothing (one line naming it)
+  2  a config or usage error (--rates the rig cannot run), before anything starts
+  3  the rig's run ended in a fault (one line naming the rig and the fault): nothing measured"""
 
 
 def _version() -> str:
@@ -82,17 +91,22 @@ def build_parser() -> argparse.ArgumentParser:
                    help="serve the live Foxglove view (default 127.0.0.1:8765; the same as --set telemetry.foxglove=...)")
     r.add_argument("--fault", type=fault, action="append", default=[], metavar="DEVICE:FAULT[=ARG]@S",
                    help="simulated rigs: fire a twin's fault at S seconds of world time (repeatable; `hil faults` lists them)")
+    r.add_argument("--twins", choices=("wire", "fast"), default="wire",
+                   help="simulated rigs: wire (default: twins speaking the devices' protocols to the real drivers) or "
+                        "fast (plain models without the wire, for sweeps and tuning; --lockstep only)")
 
     from hil.benchmark import runner as bench_runner
     from hil.tools import plot_args, rerun
 
-    rr = sub.add_parser("rerun", help="repeat a lockstep run from its recording", description=rerun.DESCRIPTION)
+    rr = sub.add_parser("rerun", help="repeat a lockstep run from its recording", description=rerun.DESCRIPTION,
+                        epilog=rerun.EXIT_STATUSES, formatter_class=argparse.RawDescriptionHelpFormatter)
     rerun.add_arguments(rr)
     pl = sub.add_parser("plot", help="plot a recorded run to a PNG (needs the [plot] extra)",
                         description=plot_args.DESCRIPTION)
     plot_args.add_arguments(pl)
     be = sub.add_parser("bench", help="every controller of each rig on each scenario of its [bench]",
-                        description=bench_runner.DESCRIPTION)
+                        description=bench_runner.DESCRIPTION, epilog=bench_runner.EXIT_STATUSES,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
     bench_runner.add_arguments(be)
 
     fl = sub.add_parser("faults", help="list the faults a simulated rig's twins can fire, one DEVICE:FAULT a line")
@@ -124,7 +138,8 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--login", default=None, metavar="FILE",
                    help="a zenoh router's usrpwd login: a file with one user:password line, mode 0600")
 
-    pf = sub.add_parser("perf", help="benchmarks")
+    pf = sub.add_parser("perf", help="benchmarks", epilog=PERF_EXIT_STATUSES,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
     pf.add_argument("what", choices=["loop", "controllers", "lockstep"],
                     help="loop: bare reference loop vs the rig's loop in real time; controllers: step cost per period; "
                          "lockstep: the rig's speed in lockstep with recording, as a multiple of real time")
@@ -133,6 +148,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="loop: seconds per loop and rate (default 10); lockstep: simulated seconds (default 20)")
     pf.add_argument("--json", default=None, metavar="FILE", help="also write the figures as JSON")
     pf.add_argument("--rig", default=DEFAULT_RIG, help="rig config to measure")
+    pf.add_argument("--twins", choices=("wire", "fast"), default="wire",
+                    help="lockstep: the rig's wire twins (default) or its fast twins (plain models, hil run --twins)")
     pf.add_argument("--foxglove", action="store_true",
                     help="loop: also run the rig with the live Foxglove view and a client attached")
     return p
@@ -141,16 +158,21 @@ def build_parser() -> argparse.ArgumentParser:
 def _lockstep_warnings(cfg: Any, duration_s: float | None) -> None:
     """What a lockstep run will not do that a user may expect, said before it starts."""
     if cfg.telemetry.foxglove:
-        print(f"hil: warning: the Foxglove view ({cfg.telemetry.foxglove}) is off in lockstep (a virtual clock: "
-              "nothing to watch live); open the recording in Foxglove instead", file=sys.stderr)
+        hil_log.say(f"warning: the Foxglove view ({cfg.telemetry.foxglove}) is off in lockstep (a virtual clock: "
+                    "nothing to watch live); open the recording in Foxglove instead", level=logging.WARNING)
     ends = cfg.task.end_s is not None or any(m.path.end_s is not None for m in cfg.motion_axes)
     if duration_s is None and not ends:
-        print("hil: warning: a lockstep run without --duration on a rig whose task has no end never stops by "
-              "itself and records as fast as the machine goes; Ctrl-C stops it", file=sys.stderr)
+        hil_log.say("warning: a lockstep run without --duration on a rig whose task has no end never stops by "
+                    "itself and records as fast as the machine goes; Ctrl-C stops it", level=logging.WARNING)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    try:  # one logger, one prefix, for every line the daemon and the tools write (hil.system.log)
+        hil_log.configure()
+    except ValueError as err:
+        print(f"hil: {err}", file=sys.stderr)
+        return 2
     if argv and argv[0] in ("rerun", "plot", "bench"):  # parsed in their modules, with the tree's definitions
         import importlib
 
@@ -202,16 +224,16 @@ def main(argv: Sequence[str] | None = None) -> int:
                 try:
                     check_devices(tuple(args.fault), {n: d.kind for n, d in cfg.devices.items()})
                 except ValueError as err:
-                    print(f"hil run: error: argument --fault: {err}", file=sys.stderr)
+                    hil_log.say(f"run: argument --fault: {err}", level=logging.ERROR)
                     return 2
             try:
                 return run(cfg, lockstep=args.lockstep, duration_s=args.duration,
                            record_path=None if args.no_record else args.record, seed=args.seed,
-                           reset_faults=args.reset_faults, faults=tuple(args.fault))
+                           reset_faults=args.reset_faults, faults=tuple(args.fault), twins=args.twins)
             except ConfigError:
                 raise
             except Exception as err:  # noqa: BLE001 - never a traceback: say what broke, exit 1
-                print(f"hil: run failed: {type(err).__name__}: {err}", file=sys.stderr)
+                hil_log.say(f"run failed: {type(err).__name__}: {err}", level=logging.ERROR)
                 return 1
         if args.cmd == "faults":
             from hil.config.load import load_config
@@ -219,7 +241,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             cfg = load_config(args.rig)
             if not cfg.simulated:
-                print(f"hil: {args.rig}: a hardware rig has no simulated faults", file=sys.stderr)
+                hil_log.say(f"{args.rig}: a hardware rig has no simulated faults", level=logging.ERROR)
                 return 2
             kinds = {n: d.kind for n, d in cfg.devices.items()}
             if args.json:
@@ -235,6 +257,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             return run_cmd(args)
         if args.cmd == "probe":
             from hil.tools.probe import probe
+
+            lack = _probe_lacks(args.url)
+            if lack is not None:  # a set-up error, not a device that did not answer (exit 3)
+                print(json.dumps({"ok": False, "url": args.url, "error": lack}) if args.json else f"hil probe: {lack}",
+                      file=sys.stdout if args.json else sys.stderr)
+                return 2
 
             return probe(args.url, samples=max(1, args.samples), out=sys.stdout, err=sys.stderr, as_json=args.json)
         if args.cmd == "recover":
@@ -267,7 +295,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             try:
                 login = read_login(args.login) if args.login else None
             except ValueError as err:
-                print(f"hil watch: {err}", file=sys.stderr)
+                hil_log.say(f"watch: {err}", level=logging.ERROR)
                 return 2
             return watch(args.rig, connect=args.connect or [DEFAULT_CONNECT], duration_s=args.duration, login=login)
         if args.cmd == "perf" and args.what == "controllers":
@@ -278,9 +306,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             from hil.tools.perf_lockstep import DEFAULT_SECONDS, perf_lockstep
 
             try:
-                return perf_lockstep(args.rig, args.seconds or DEFAULT_SECONDS, args.json)
+                return perf_lockstep(args.rig, args.seconds or DEFAULT_SECONDS, args.json, twins=args.twins)
             except RuntimeError as err:  # a run that ended in a fault measured nothing: say so, no traceback
-                print(f"hil perf lockstep: {err}", file=sys.stderr)
+                hil_log.say(f"perf lockstep: {err}", level=logging.ERROR)
                 return 1
         if args.cmd == "perf":
             from hil.tools.perf import perf_loop
@@ -292,20 +320,45 @@ def main(argv: Sequence[str] | None = None) -> int:
             except ValueError:
                 rates = []
             if not rates or not all(RATE_RANGE_HZ[0] <= r <= RATE_RANGE_HZ[1] for r in rates):
-                print(f"hil perf: --rates {args.rates!r}: expected comma-separated rates in "
-                      f"[{RATE_RANGE_HZ[0]:g}, {RATE_RANGE_HZ[1]:g}] Hz such as 500,1000", file=sys.stderr)
+                hil_log.say(f"perf: --rates {args.rates!r}: expected comma-separated rates in "
+                            f"[{RATE_RANGE_HZ[0]:g}, {RATE_RANGE_HZ[1]:g}] Hz such as 500,1000", level=logging.ERROR)
                 return 2
+            from hil.tools.perf import PerfRunFault
+
             try:
                 return perf_loop(args.rig, rates, args.seconds or 10.0, args.json, foxglove=args.foxglove)
-            except RuntimeError as err:  # a run that ended in a fault measured nothing: one line, no traceback
-                print(f"hil perf loop: {err}", file=sys.stderr)
+            except PerfRunFault as err:  # a run that ended in a fault measured nothing: one line, its status
+                hil_log.say(f"perf loop: {err}", level=logging.ERROR)
+                return err.status
+            except ConfigError:
+                raise
+            except Exception as err:  # noqa: BLE001 - never a traceback: one line naming it, exit 1
+                hil_log.say(f"perf loop: {type(err).__name__}: {err}" if not isinstance(err, RuntimeError)
+                            else f"perf loop: {err}", level=logging.ERROR)
                 return 1
     except ConfigError as err:
-        print(f"hil: config error: {err}", file=sys.stderr)
+        hil_log.say(f"config error: {err}", level=logging.ERROR)
         return 2
     except KeyboardInterrupt:
         return 0
     return 0
+
+
+def _probe_lacks(url: str) -> str | None:
+    """What ``hil probe URL`` lacks to open its device (a missing extra), or None."""
+    from drivers.registry import kind_for_url
+    from hil.missing_extras import missing_extra
+
+    from drivers.registry import load
+
+    try:
+        kind = kind_for_url(url)
+        if not url.startswith("sim://"):
+            load(kind).check_url(url)
+    except (KeyError, ValueError, ImportError):
+        return None  # a URL probe itself refuses (unknown, malformed): it says what was expected
+    lack = missing_extra(kind, url)
+    return None if lack is None else f"{url}: expected {lack}"
 
 
 if __name__ == "__main__":  # pragma: no cover

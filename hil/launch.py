@@ -1,8 +1,8 @@
 """One run of a rig, start to finish: rings, sidecar, devices, loop, safe stop, finished recording.
 
 Exit status: 0 for a normal end (duration reached, a stop signal or ``hil cmd stop``: all a safe
-stop), 2 for a config error (raised before anything starts), 3 when the run ended in a fault
-(device, controller, safety limit), 4 when the recording/telemetry sidecar failed (at start:
+stop), 2 for a config error or a missing extra (before anything starts), 3 when the run ended in
+a fault (device, controller, safety limit), 4 when the recording/telemetry sidecar failed (at start:
 nothing moved; during the run: a safe stop, since every further sample would be lost) or the
 recording lost samples (a full disk, ``ulimit -f``: the run went on; ``hil.run_guards``).
 
@@ -19,7 +19,6 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import os
-import sys
 import threading
 import time
 from pathlib import Path
@@ -27,39 +26,38 @@ from typing import Any, Callable, TextIO
 
 import controllers
 from drivers.errors import DeviceError
-from hil.runtime.clock import RealtimeClock, VirtualClock
 from hil.config.load import check_record_dir
 from hil.config.model import RigConfig
 from hil.errors import ConfigError
 from hil.runtime.loop import MODE_NAMES, ControlLoop
 from hil.wire.commands import COMMAND_RING_CAPACITY, COMMAND_SLOT_SIZE
+from hil.runtime.fast_devices import check_twins
 from hil.runtime.rig import Rig
 from hil.wire.ring import MSG_EVENT, MessageRing, SampleRing
 from hil.system.cores import CoreClaim, claim_cores, world_cpu_env
-from hil.system.rt import restore_after_realtime, set_process_name, setup_realtime
+from hil.system.rt import restore_after_realtime, setup_realtime
 from hil.system.signals import StopSignals, children_deaf, signal_name, start_resource_tracker
+from hil.system import log as hil_log
+from hil.missing_extras import check_extras
+from hil.run_messages import sidecar_failed
 from hil.run_guards import check_file_size_limit, drop_unstarted_recording, existed
 from hil.telemetry.provenance import rerun_record, run_info
-from hil.telemetry.sidecar import Sidecar, run_sidecar
+from hil.telemetry.sidecar import Sidecar
 from hil.telemetry.sidecar_config import SidecarConfig, sidecar_options
 from hil.telemetry.split import split_shortfall
 from hil.tools.banner import start_banner
+from hil.run_services import clock_for, fault_context, lockstep_service, mode_status, notify, sidecar_main
 from sim_devices.faults import FaultSpec
 
 #: samples the ring holds: 16 s at 1 kHz, so a sidecar stalled by a slow disk loses nothing
 SAMPLE_RING_CAPACITY = 16_384
 MESSAGE_RING_CAPACITY = 256
 MESSAGE_SLOT_SIZE = 2048
-#: in lockstep the sidecar is drained in-process every this many ticks
-LOCKSTEP_DRAIN_TICKS = 250
 #: how long the sidecar may take to finish the recording after the stop, s (then it is killed):
 #: the daemon must end within 10 s even when its sidecar hangs
 SIDECAR_JOIN_TIMEOUT_S = 6.0
 #: a sidecar whose consumption of the sample ring has not moved for this long is stalled, s
 SIDECAR_STALL_S = 3.0
-#: niceness of the sidecar process (and zenoh's threads, which inherit it): on the shared
-#: helper core the simulated world's 1 kHz device steps win over MCAP flushes and zenoh
-SIDECAR_NICE = 10
 
 EXIT_OK, EXIT_CONFIG, EXIT_FAULT, EXIT_SIDECAR = 0, 2, 3, 4
 #: how long the sidecar may take to open the file and the zenoh session, s
@@ -71,7 +69,7 @@ def default_record_path(cfg: RigConfig) -> str:
     now = time.time()
     stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(now)) + f".{int(now * 1000) % 1000:03d}"
     base = Path(cfg.record_dir) / f"{cfg.name}-{stamp}"
-    path, n = base.with_suffix(".mcap"), 1
+    path, n = Path(f"{base}.mcap"), 1  # not with_suffix: it would take ".123", the milliseconds, for a suffix
     while os.path.lexists(path):  # two runs in one millisecond; the recorder's O_EXCL closes the race
         n += 1
         path = Path(f"{base}-{n}.mcap")
@@ -85,12 +83,12 @@ def run(
     duration_s: float | None = None,
     record_path: str | None = "",
     seed: int | None = None,
-    out: TextIO = sys.stderr,
+    out: TextIO | None = None,
     report: dict[str, Any] | None = None,
     reset_faults: bool = False,
     faults: tuple[FaultSpec, ...] = (),
     command_script: tuple[tuple[float, str, list[str]], ...] = (),
-    progress: Callable[[float], None] | None = None,
+    progress: Callable[[float], None] | None = None, twins: str = "wire",
 ) -> int:
     """Run ``cfg`` until its duration ends or a stop arrives; return the exit status.
 
@@ -98,15 +96,19 @@ def run(
     an existing path is refused (``ConfigError``): recordings are never overwritten.
     ``report``, if given, receives the loop's timing figures (for ``hil perf``; ``loop_wall_s`` and
     ``loop_cpu_s`` are the wall and CPU time of the ticks alone, s).
+    ``out``: where the run's lines go; None (or ``sys.stderr``) is the ``hil`` logger (``hil.system.log``).
     ``reset_faults``: reset a drive found in FAULT at bring-up (each reset recorded); without it
     such a drive is refused. ``faults``: simulated faults to fire (``hil run --fault``).
     ``command_script``: (loop time s, verb, args) applied at those ticks as if they had come through
     ``hil cmd`` (``hil rerun`` repeats a recording's). ``progress``: told the loop time now and
-    then (lockstep; a progress bar).
+    then (lockstep; a progress bar). ``twins``: ``"fast"`` for plain-model twins (``check_twins``).
 
     Raises:
-        ConfigError: the recording cannot be written where asked, or faults given for hardware.
+        ConfigError: the recording cannot be written where asked, faults given for hardware, or a
+            hardware device's optional package missing (``hil.missing_extras``).
     """
+    check_extras(cfg)  # a missing pysoem/nidaqmx is a set-up error, before anything starts
+    check_twins(cfg, twins, lockstep, faults)  # ``twins``: "wire", or "fast" (hil.runtime.fast_devices)
     if faults and not cfg.simulated:
         raise ConfigError(cfg.path, "--fault", faults[0].text, "a simulated rig (sim:// devices): faults are fired by twins")
     if record_path is not None:
@@ -135,7 +137,7 @@ def run(
         rings.append(replies)
         return _Run(cfg, ctrl, fields, samples, messages, commands, replies, lockstep=lockstep, duration_s=duration_s,
                     record_path=record_path, seed=seed, out=out, report=report, reset_faults=reset_faults,
-                    faults=faults, scripted=command_script, progress=progress).run()
+                    faults=faults, scripted=command_script, progress=progress, twins=twins).run()
     finally:
         for ring in rings:
             ring.close()
@@ -147,12 +149,12 @@ class _Run:
 
     def __init__(self, cfg: RigConfig, ctrl: Any, fields: tuple[str, ...], samples: SampleRing, messages: MessageRing,
                  commands: MessageRing, replies: MessageRing, *, lockstep: bool, duration_s: float | None,
-                 record_path: str | None, seed: int | None, out: TextIO, report: dict[str, Any] | None,
+                 record_path: str | None, seed: int | None, out: TextIO | None, report: dict[str, Any] | None,
                  reset_faults: bool, faults: tuple[FaultSpec, ...],
                  scripted: tuple[tuple[float, str, list[str]], ...] = (),
-                 progress: Callable[[float], None] | None = None) -> None:
+                 progress: Callable[[float], None] | None = None, twins: str = "wire") -> None:
         self.cfg, self.ctrl, self.fields = cfg, ctrl, fields
-        self.scripted, self.progress = scripted, progress
+        self.scripted, self.progress, self.twins = scripted, progress, twins
         self.samples, self.messages, self.commands, self.replies = samples, messages, commands, replies
         self.lockstep, self.duration_s, self.record_path, self.seed = lockstep, duration_s, record_path, seed
         self.out, self.report, self.reset_faults, self.faults = out, report, reset_faults, faults
@@ -161,15 +163,13 @@ class _Run:
         self.stop_w: Any = None
         self.stalled = False
         self.start_failed = False
+        self.start_failure = ""  # said once, with what became of the recording, by _stop_sidecar
         self.record_was_there = True
         self.expected_samples = 0
         self.status = EXIT_OK
 
-    def _say(self, text: str) -> None:
-        try:
-            print(text, file=self.out, flush=True)
-        except (OSError, ValueError):  # stderr gone with the terminal (SIGHUP): the run goes on
-            pass
+    def _say(self, text: str, level: int = hil_log.INFO) -> None:  # the level: the journal's priority
+        hil_log.say(text.removeprefix(hil_log.PREFIX), self.out, level)  # never raises: stderr may be gone (SIGHUP)
 
     def _event(self, d: dict[str, Any]) -> None:
         self.messages.push(MSG_EVENT, json.dumps(d, default=str).encode()[: self.messages.max_payload])
@@ -194,7 +194,7 @@ class _Run:
             message_slot_size=MESSAGE_SLOT_SIZE, t0_epoch_ns=time.time_ns(),
             command_ring=self.commands.name if token else None, reply_ring=self.replies.name if token else None,
             token=token, tls=dict(cfg.telemetry.tls), login=cfg.telemetry.login, foxglove=None if self.lockstep else cfg.telemetry.foxglove,
-            rerun=rerun_record(cfg, self.lockstep, self.seed, self.duration_s, [f.text for f in self.faults]),
+            rerun=rerun_record(cfg, self.lockstep, self.seed, self.duration_s, [f.text for f in self.faults], self.twins),
             info=run_info(cfg, self.lockstep), **sidecar_options(cfg.telemetry, lockstep=self.lockstep))
 
     def _start_sidecar(self, scfg: SidecarConfig) -> bool:
@@ -203,15 +203,14 @@ class _Run:
             try:
                 self.sidecar = Sidecar(scfg)
             except Exception as err:  # noqa: BLE001 - zenoh and file errors come in many types
-                self.start_failed = True
-                self._say(_sidecar_failed(self.cfg, self.record_path, f"{type(err).__name__}: {err}"))
+                self.start_failed, self.start_failure = True, f"{type(err).__name__}: {err}"
                 return False
             return True
         ctx = mp.get_context("spawn")
         stop_r, self.stop_w = ctx.Pipe(duplex=False)
         ready_r, ready_w = ctx.Pipe(duplex=False)
         cpu = 0 if (os.cpu_count() or 1) > 1 else None
-        self.proc = ctx.Process(target=_sidecar_main, args=(scfg, stop_r, cpu, ready_w),
+        self.proc = ctx.Process(target=sidecar_main, args=(scfg, stop_r, cpu, ready_w),
                                 name=f"hil-sidecar-{self.cfg.name}", daemon=False)
         with children_deaf():  # it ends when told (the pipe), never by a signal to the whole group
             self.proc.start()
@@ -226,8 +225,7 @@ class _Run:
         finally:
             ready_r.close()
         if said != "ready":
-            self.start_failed = True
-            self._say(_sidecar_failed(self.cfg, self.record_path, said.removeprefix("error: ")))
+            self.start_failed, self.start_failure = True, said.removeprefix("error: ")
         return said == "ready"
 
     def run(self) -> int:
@@ -248,7 +246,7 @@ class _Run:
                 return EXIT_SIDECAR
             try:
                 with world_cpu_env(cores):  # the world process's own core, where there is one
-                    rig = Rig(cfg, lockstep=self.lockstep, seed=self.seed, faults=self.faults)
+                    rig = Rig(cfg, lockstep=self.lockstep, seed=self.seed, faults=self.faults, twins=self.twins)
                 if not self.lockstep:
                     # after the world process is spawned (it must not inherit SCHED_FIFO), before
                     # bring-up: once the axis is in OP its watchdog allows 100 ms without process data
@@ -256,7 +254,7 @@ class _Run:
                     self._say("hil: real-time setup: " + ", ".join(f"{k} {v}" for k, v in granted.items()))
                 rig.bring_up(reset_faults=self.reset_faults)
             except DeviceError as err:
-                self._say(f"hil: {cfg.path}: cannot bring up the rig: {err}")
+                self._say(f"hil: {cfg.path}: cannot bring up the rig: {err}", hil_log.ERROR)
                 self._event({"t": 0.0, "kind": "fault", "reason": str(err)[:500], "device": err.device or "",
                              "error": type(err).__name__})
                 if rig is not None:
@@ -279,14 +277,14 @@ class _Run:
 
     def _loop(self, rig: Rig, stopper: StopSignals, granted: dict[str, str]) -> int:
         cfg = self.cfg
-        clock = _clock(cfg, rig, self.lockstep)
-        after_tick = _lockstep_service(rig, self.sidecar, self._fired_events, self.progress) if self.lockstep else None
+        clock = clock_for(cfg, rig, self.lockstep)
+        after_tick = lockstep_service(rig, self.sidecar, self._fired_events, self.progress) if self.lockstep else None
         health = None if self.proc is None else self._sidecar_health()
         loop = ControlLoop(cfg, self.ctrl, clock, rig.devices, self.samples, self.messages,
                            after_tick=after_tick, f_true=rig.f_true if rig.world is not None else None,
-                           duration_s=self.duration_s, health=health, context=_fault_context(clock, rig),
+                           duration_s=self.duration_s, health=health, context=fault_context(clock, rig),
                            commands=self.commands, replies=self.replies,
-                           on_mode=None if self.lockstep else _mode_status(cfg.name), scripted=self.scripted)
+                           on_mode=None if self.lockstep else mode_status(cfg.name), scripted=self.scripted)
         self._rig, self._loop_obj = rig, loop
         stopper.target = loop
         if stopper.requested:
@@ -301,7 +299,7 @@ class _Run:
         if not self.lockstep:
             for line in start_banner(cfg, self.record_path):
                 self._say(line)
-        _notify("ready", f"{cfg.name}: running at {cfg.rate_hz:g} Hz")
+        notify("ready", f"{cfg.name}: running at {cfg.rate_hz:g} Hz")
         rig.start_loop()
         wall0, cpu0 = time.perf_counter(), time.process_time()
         result = loop.run()
@@ -311,7 +309,7 @@ class _Run:
             self._event({"t": clock.now_s(), "kind": "stop_signal", "signal": signal_name(stopper.received)})
         # the ticks alone, for `hil perf lockstep`: wall time, and this process's CPU time
         loop_wall_s, loop_cpu_s = time.perf_counter() - wall0, time.process_time() - cpu0
-        _notify("stopping", f"{cfg.name}: {result.final_mode}")
+        notify("stopping", f"{cfg.name}: {result.final_mode}")
         if self.report is not None:
             self.report.update(ticks=clock.ticks, misses=clock.misses, period_s=clock.period_s,
                                lateness_us=clock.lateness.summary(), exec_us=clock.execution.summary(),
@@ -328,12 +326,13 @@ class _Run:
         for name, items in found.items():
             for p in items:
                 self._say(f"hil: disabling {name}: {p}")
+        fault_text = ""  # the fault and the run's figures in one line: one fault, one line
         if result.fault is not None:
-            self._say(f"hil: run ended in a fault: {result.fault}")
+            fault_text = f"run ended in a fault: {result.fault}; "
             status = EXIT_SIDECAR if result.fault.startswith("sidecar:") else EXIT_FAULT
-        self._say(f"hil: {cfg.name}: {result.ticks} ticks, {result.misses} missed deadlines, "
+        self._say(f"hil: {fault_text}{cfg.name}: {result.ticks} ticks, {result.misses} missed deadlines, "
                   f"ended {result.final_mode}, ring dropped {result.ring_dropped}"
-                  + (f", recording {self.record_path}" if self.record_path else ""))
+                  + (f", recording {self.record_path}" if self.record_path else ""), hil_log.ERROR if fault_text else hil_log.INFO)
         self.status = status
         return status
 
@@ -365,12 +364,14 @@ class _Run:
 
     def _stop_sidecar(self) -> None:
         self._end_sidecar()
-        if self.start_failed and drop_unstarted_recording(self.record_path, self.record_was_there):
-            self._say(f"hil: removed {self.record_path}: the run did not start, it recorded nothing")
+        if self.start_failed:
+            removed = drop_unstarted_recording(self.record_path, self.record_was_there)
+            self._say(sidecar_failed(self.cfg, self.record_path, self.start_failure, removed), hil_log.ERROR)
         elif self.status == EXIT_OK and self.record_path and self.expected_samples:
             short = split_shortfall(self.record_path, self.expected_samples)  # every part of a split one
             if short is not None:  # a full disk or a file-size limit cut it: the sidecar went on without it
-                self._say(f"hil: the recording {self.record_path} is incomplete: {short} (exit status {EXIT_SIDECAR})")
+                self._say(f"hil: the recording {self.record_path} is incomplete: {short} (exit status {EXIT_SIDECAR})",
+                          hil_log.ERROR)
                 self.status = EXIT_SIDECAR
 
     def _end_sidecar(self) -> None:
@@ -394,102 +395,6 @@ class _Run:
             self._say(f"hil: the recording/telemetry sidecar failed (exit status {proc.exitcode}): "
                       f"the recording may be incomplete")
             self.status = EXIT_SIDECAR
-
-
-def _notify(what: str, text: str) -> None:
-    """Tell systemd (Type=notify) where the run is; nothing without NOTIFY_SOCKET."""
-    try:
-        from hil.system import sdnotify
-        getattr(sdnotify, what)(text)
-    except Exception:  # noqa: BLE001 - readiness reporting must never stop a run
-        pass
-
-
-def _mode_status(rig: str) -> Callable[[str, str], None] | None:
-    """``systemctl status`` shows the mode: STATUS= on each change (a handful per run, ~50 µs each).
-    None without NOTIFY_SOCKET, so a run outside systemd pays nothing."""
-    if not os.environ.get("NOTIFY_SOCKET"):
-        return None
-    from hil.system import sdnotify
-    def on_mode(mode: str, why: str) -> None:
-        sdnotify.status(f"{rig}: {mode} ({why})")
-
-    return on_mode
-
-
-def _clock(cfg: RigConfig, rig: Rig, lockstep: bool) -> Any:
-    """The loop's clock: virtual in lockstep; in real time the host's, or the sample clock of the
-    device ``rig.clock`` names (ros2_control's blocking hardware pacing its loop)."""
-    if lockstep:
-        return VirtualClock(cfg.period_s)
-    if cfg.clock == "realtime":
-        return RealtimeClock(cfg.period_s, cfg.spin_fraction)
-    from hil.runtime.clock_device import DeviceClock
-
-    return DeviceClock(cfg.period_s, rig.devices[cfg.clock].sample_clock_waiter())
-
-
-def _fault_context(clock: Any, rig: Rig) -> Callable[[], str]:
-    """What a device fault's reason gets appended: the loop's own timing and the world's."""
-    def context() -> str:
-        text = ""
-        if clock.misses:
-            text += f"; the control loop had missed {clock.misses} deadlines (last gap {clock.last_gap_s * 1e3:.1f} ms)"
-        return text + rig.world_report()
-
-    return context
-
-
-def _lockstep_service(rig: Rig, sidecar: Sidecar | None, fired: Callable[[Rig, float], None],
-                      progress: Callable[[float], None] | None = None) -> Callable[[float], None]:
-    """Between lockstep ticks: the world catches up, and every so often the sidecar drains."""
-    ticks = 0
-
-    def after_tick(t_next_s: float) -> None:
-        nonlocal ticks
-        rig.advance(t_next_s)
-        if rig.world is not None and len(rig.world.faults.fired) > rig._faults_reported:
-            fired(rig, t_next_s)
-        ticks += 1
-        if ticks % LOCKSTEP_DRAIN_TICKS == 0:
-            if sidecar is not None:
-                sidecar.drain()
-            if progress is not None:
-                progress(t_next_s)
-
-    return after_tick
-
-
-def _sidecar_failed(cfg: RigConfig, record_path: str | None, detail: str) -> str:
-    eps = [*(cfg.telemetry.listen if cfg.telemetry.enabled else ()), *([cfg.telemetry.foxglove] if cfg.telemetry.foxglove else [])]
-    endpoints = ", ".join(eps) or "its endpoints"
-    return (f"hil: the recording/telemetry sidecar did not start ({detail}). Is another run listening on "
-            f"{endpoints}, or is {record_path} not writable?")
-
-
-def _sidecar_main(cfg: SidecarConfig, stop: Any, cpu: int | None, ready: Any = None) -> None:
-    """The sidecar process: named, off the control loop's core, and niced, before zenoh starts."""
-    set_process_name("hil-sidecar")
-    if cpu is not None:
-        try:
-            os.sched_setaffinity(0, {cpu})
-        except OSError:
-            pass
-    try:
-        os.nice(SIDECAR_NICE)
-    except OSError:
-        pass
-    try:
-        run_sidecar(cfg, stop, ready)
-    except Exception as err:  # noqa: BLE001 - one line for the parent and the journal, never a traceback
-        text = f"{type(err).__name__}: {err}"
-        try:
-            if ready is not None and not ready.closed:
-                ready.send(f"error: {text}")  # the parent is still waiting: it says why
-        except OSError:
-            pass
-        print(f"hil-sidecar: {text}", file=sys.stderr, flush=True)
-        sys.exit(1)
 
 
 __all__ = ["run", "EXIT_OK", "EXIT_CONFIG", "EXIT_FAULT", "EXIT_SIDECAR"]

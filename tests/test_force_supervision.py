@@ -224,7 +224,7 @@ def test_a_failing_device_clock_ends_in_the_safe_stop(tmp_path: Path, monkeypatc
     def device_clock(cfg: RigConfig, rig: Any, lockstep: bool) -> DeviceClock:
         return DeviceClock(cfg.period_s, rig.devices[cfg.clock].sample_clock_waiter())
 
-    monkeypatch.setattr(hil.launch, "_clock", device_clock)
+    monkeypatch.setattr(hil.launch, "clock_for", device_clock)
     status, rec = _run(tmp_path, _cfg(_dict("seed003"), "seed003"), duration_s=1.0, faults=(parse_fault("daq:gone@0.5"),))
     assert status == EXIT_FAULT
     first = _events(rec, "fault")[0]

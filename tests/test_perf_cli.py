@@ -83,14 +83,17 @@ def test_perf_controllers_draws_a_bar_per_controller_on_a_terminal(monkeypatch, 
     assert "\r" not in capsys.readouterr().out   # the table itself is untouched
 
 
-def test_perf_loop_on_a_rig_that_faults_is_one_line_and_exit_1(tmp_path: Path, capsys) -> None:
-    """Issue 17, Low 16: ``hil perf loop`` on a rig whose run faults ended in a traceback."""
+def test_perf_loop_on_a_rig_that_faults_is_one_line_and_exit_3(tmp_path: Path, capfd) -> None:
+    """Issue 17, Low 16 and issue 20 item 7: ``hil perf loop`` on a rig whose run faults ended in a
+    traceback; then in exit 1 without the rig's name. The child processes' stderr is read too (capfd)."""
     rig = tmp_path / "faults.toml"
     # the twin's 1.5 N sensor offset against a 0.1 N tare limit: the run's tare is refused, a fault
     rig.write_text(DEFAULT_RIG.read_text().replace("tare_max_N = 5.0", "tare_max_N = 0.1"))
-    assert main(["perf", "loop", "--rates", "200", "--seconds", "1.5", "--rig", str(rig)]) == 1  # the tare: 0.5 s
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("hil perf loop: rig run at 200 Hz ended with exit 3"), err
+    assert main(["perf", "loop", "--rates", "200", "--seconds", "1.5", "--rig", str(rig)]) == 3  # the tare: 0.5 s
+    text = capfd.readouterr().err
+    err = [ln for ln in text.strip().splitlines() if ln.startswith("hil: ")]
+    assert "Traceback" not in text and len(err) == 1, text
+    assert err[0].startswith(f"hil: perf loop: rig default ({rig}) at 200 Hz ended in a fault: "), err
     assert "tare refused" in err[0]
 
 

@@ -112,7 +112,8 @@ def test_a_rerun_without_any_recorded_stop_ends_at_the_recorded_ticks(tmp_path: 
     assert not [e for e in read_mcap(c)["/event"] if e.get("why") == "stop requested"]
     b = tmp_path / "bounded.mcap"
     p = _rerun(c, b)
-    assert p.returncode == 0, p.stderr
+    # the crafted file lost the stop the run acted on: the rerun is bounded, but it cannot match (exit 5)
+    assert p.returncode == 5 and "did NOT match the original" in p.stderr, p.stderr
     stops = [e for e in read_mcap(b)["/event"] if e["kind"] == "command" and e["verb"] == "stop"]
     period_s = load_config(DEFAULT_RIG).period_s
     assert [round(e["t"] / period_s) for e in stops] == [_last_tick(a) + 1]  # the tick after the recorded last

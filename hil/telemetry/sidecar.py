@@ -348,8 +348,8 @@ class Sidecar:
         recorder, self._recorder = self._recorder, None
         if recorder is None:
             return
-        # with no logging configured (the sidecar configures none) logging's last-resort
-        # handler writes this to stderr, which is the journal under systemd
+        # the sidecar process's ``hil`` logger (hil.system.log, set up by hil.launch) writes this
+        # to stderr, which is the journal under systemd; its text keeps its own "hil: " prefix
         log.error("hil: sidecar: %s; telemetry goes on", failure)
         stopped = {"t": self._last_t, "kind": "recording_stopped", "reason": failure}
         self._history.add(stopped)

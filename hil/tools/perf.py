@@ -38,8 +38,11 @@ Decisions taken here:
   run: wake-up to the tick's sample pushed, the figure the loop publishes as ``exec_us`` (1 µs bins,
   the bin's upper edge). The bare loop's is the clock's own cost per tick, the floor under the rig's.
 * Each rate is applied as ``--set rig.rate_hz=...``, so the rig is checked at that rate as its file
-  would be (a config error, exit 2); a rig run that ends in a fault raises RuntimeError, which
-  ``hil perf loop`` prints as one line with exit 1 (it measured nothing), never a traceback.
+  would be (a config error, exit 2); a rig run that ends in a fault raises :class:`PerfRunFault`,
+  which ``hil perf loop`` prints as one line naming the rig, its file, the rate and the fault,
+  with the run's own exit status (3 a fault, 4 its sidecar), never a traceback: it measured
+  nothing, and the status says why as ``hil run``'s would. A Foxglove client that received
+  nothing is a RuntimeError (exit 1): the rig ran, the measurement around it failed.
 """
 from __future__ import annotations
 
@@ -57,6 +60,18 @@ from hil.config.load import load_config
 from hil.tools.progress import Progress
 from hil.system.rt import restore_after_realtime, setup_realtime
 from hil.system.rt_throttle import read_rt_throttle, rt_throttle_finding
+
+
+class PerfRunFault(RuntimeError):
+    """A rig run of ``hil perf loop`` ended in a fault (or failed to start): nothing measured.
+
+    Attributes:
+        status: the run's exit status (``hil.launch``: 3 a fault, 4 the sidecar).
+    """
+
+    def __init__(self, text: str, status: int) -> None:
+        super().__init__(text)
+        self.status = status
 
 
 def _free_tcp_port() -> int:
@@ -97,7 +112,8 @@ def rig_loop(rig_path: str, rate_hz: float, seconds: float, *, foxglove: bool = 
         the :class:`hil.tools.foxglove_client.ClientResult`.
 
     Raises:
-        RuntimeError: if the run failed, or the Foxglove client received nothing.
+        PerfRunFault: if the run ended in a fault or did not start.
+        RuntimeError: if the Foxglove client received nothing.
     """
     from hil.launch import run
 
@@ -133,8 +149,10 @@ def rig_loop(rig_path: str, rate_hz: float, seconds: float, *, foxglove: bool = 
     finally:
         got = client.stop() if client is not None else None
     if status != 0 or not report:
-        raise RuntimeError(f"rig run at {rate_hz:g} Hz ended with exit {status} ({report.get('fault') or 'no fault named'}): "
-                           "nothing measured")
+        why = report.get("fault") or ("the run did not start" if not report else "no fault named")
+        ended = "ended in a fault" if status == 3 else f"ended with exit {status}"
+        raise PerfRunFault(f"rig {cfg.name} ({rig_path}) at {rate_hz:g} Hz {ended}: {why}: nothing measured",
+                           status if status > 1 else 3)
     if got is not None:
         if got.error or not got.total:
             raise RuntimeError(f"rig run at {rate_hz:g} Hz with the Foxglove view: the client on port {view_port} "
@@ -198,7 +216,8 @@ def perf_loop(rig_path: str, rates: list[float], seconds: float, json_path: str 
 
     Raises:
         ConfigError: if the rig's config is invalid.
-        RuntimeError: if a rig run failed (or its Foxglove client received nothing).
+        PerfRunFault: if a rig run ended in a fault (its ``status`` is the run's exit status).
+        RuntimeError: if a rig run's Foxglove client received nothing.
     """
     cfg = load_config(rig_path)
     rows: list[dict[str, Any]] = []

@@ -14,6 +14,8 @@ Decisions taken here:
 * Commands a run received (``hil cmd``) are replayed at the ticks the loop applied them (their
   ``command`` events), accepted or not, as the loop decided them then: in lockstep they arrived
   over zenoh at wall-clock moments, but the tick that took each one is recorded.
+* The rerun uses the twins the recording names (``hil.rerun``'s ``twins``: ``"wire"`` or ``"fast"``,
+  ``hil run --twins``); a recording made before that key existed ran on the wire twins.
 * The default output is ``<RUN>-rerun.mcap`` (``-2``, ``-3``... when taken); recordings are never
   overwritten.
 * A stop that did not come from the duration or a recorded command (a Ctrl-C, a SIGTERM: the loop
@@ -28,23 +30,34 @@ Decisions taken here:
   key is in the recorded rig), its parts named after the rerun's path.
 * ``duration_s`` in the metadata must be null or a finite number of seconds in (0,
   ``MAX_RERUN_DURATION_S``]: NaN, infinities, 1e12, strings are refused naming the key.
+* After the rerun its ``/telemetry`` messages are compared with the original's, byte for byte
+  (``hil.tools.rerun_compare``), and one line says whether they matched or names the first
+  differing tick. Exit status: ``EXIT_DIFFERS`` (5, a status no run uses) when a rerun without
+  ``--set`` did not match; otherwise the run's own (0, or 3 for a run that ended in the fault the
+  original ended in, since it matched). With ``--set`` the run is meant to differ: the line is
+  still printed, the status is the run's. A run that did not finish (exit 2 or 4) is not
+  compared: its recording is not a rerun of the whole.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import sys
 from pathlib import Path
 from typing import Any, Sequence
 
 from hil.errors import ConfigError
+from hil.system import log as hil_log
 
 
 #: the longest run a rerun's metadata may ask for, s (11.6 days of loop time)
 MAX_RERUN_DURATION_S = 1e6
 #: the ``why`` of the loop's events when it acts on a stop request (hil.runtime.loop)
 STOP_WHY = "stop requested"
+#: ``hil rerun``'s exit status when the rerun's /telemetry messages differ from the original's
+EXIT_DIFFERS = 5
 
 
 class RerunError(ValueError):
@@ -100,16 +113,18 @@ def read_rerun(path: str | Path) -> tuple[dict[str, Any], str]:
 def default_rerun_path(path: str | Path) -> str:
     """``<RUN>-rerun.mcap``, or with ``-2``, ``-3``... when taken."""
     p = Path(path)
-    base = p.with_name(p.stem + "-rerun")
-    out, n = base.with_suffix(".mcap"), 1
+    # names, not with_suffix: a stem with a dot in it ("run-211403.123") would lose its tail
+    stem = p.name[: -len(".mcap")] if p.name.endswith(".mcap") else p.name
+    out, n = p.with_name(f"{stem}-rerun.mcap"), 1
     while out.exists():
         n += 1
-        out = base.with_name(f"{base.name}-{n}").with_suffix(".mcap")
+        out = p.with_name(f"{stem}-rerun-{n}.mcap")
     return str(out)
 
 
 def rerun(path: str, *, record_path: str | None = None, sets: Sequence[str] = (), out: Any = None) -> int:
-    """Run a recording's lockstep run again; the exit status (``hil.launch.run``'s).
+    """Run a recording's lockstep run again; the exit status (``hil.launch.run``'s, or
+    ``EXIT_DIFFERS`` when a rerun without ``sets`` did not match the original: see the decisions).
 
     ``out``: where the rerun's lines go, default the ``sys.stderr`` of the call (not of the import:
     the command tree imports this module early, and a stream bound then may be closed by the call).
@@ -155,14 +170,34 @@ def rerun(path: str, *, record_path: str | None = None, sets: Sequence[str] = ()
     if last_t is not None:
         commands = (*commands, (last_t + cfg.period_s, "stop", []))  # the recorded run's ticks bound the rerun
     target = record_path if record_path is not None else default_rerun_path(path)
-    print(f"hil rerun: {path} -> {target}" + (f" with {', '.join(sets)}" if sets else "")
-          + (f", replaying {received} commands" if received else "")
-          + (f", the stop at t = {stop_t:g} s" if len(commands) - received > 1 else ""), file=out)
+    hil_log.say(f"rerun: {path} -> {target}" + (f" with {', '.join(sets)}" if sets else "")
+                + (f", replaying {received} commands" if received else "")
+                + (f", the stop at t = {stop_t:g} s" if len(commands) - received > 1 else ""), out)
     from hil.tools.progress import Progress
 
     with Progress("hil rerun", duration or last_t or 0.0) as bar:
-        return run(cfg, lockstep=True, duration_s=duration, record_path=target, seed=record.get("seed"),
-                   out=out, faults=faults, command_script=commands, progress=bar.update)
+        status = run(cfg, lockstep=True, duration_s=duration, record_path=target, seed=record.get("seed"),
+                     out=out, faults=faults, command_script=commands, progress=bar.update,
+                     twins=str(record.get("twins", "wire")))  # a recording from before --twins: the wire twins
+    return _compared(path, target, status, sets, out)
+
+
+def _compared(path: str, target: str, status: int, sets: Sequence[str], out: Any) -> int:
+    """Say whether ``target`` matched ``path`` (the /telemetry messages); the rerun's exit status."""
+    if status not in (0, 3):
+        return status
+    from hil.tools.rerun_compare import compare_telemetry
+
+    try:
+        same = compare_telemetry(path, target)
+    except Exception as err:  # noqa: BLE001 - the mcap reader's errors come in many types
+        hil_log.say(f"rerun: {target}: cannot compare it with {path} ({type(err).__name__}: {err})", out,
+                    logging.ERROR)
+        return status if sets else EXIT_DIFFERS
+    hil_log.say(f"rerun: {target} " + same.text() + (f" (expected to differ: {', '.join(sets)})" if sets and
+                                                     not same.matched else ""), out,
+                logging.INFO if same.matched or sets else logging.ERROR)
+    return status if same.matched or sets else EXIT_DIFFERS
 
 
 def recorded_commands(path: str | Path) -> tuple[tuple[float, str, list[str]], ...]:
@@ -226,6 +261,12 @@ def _loop_time(path: str | Path, value: Any) -> float:
 
 
 DESCRIPTION = "repeat a lockstep run from its recording"
+EXIT_STATUSES = """exit status:
+  0  the rerun ended normally and its /telemetry messages matched the original's, byte for byte
+  2  a file or override that cannot be rerun, before anything starts
+  3  the rerun ended in a fault, and matched the original (which ended in it too)
+  4  the recording failed (the sidecar, a full disk): not compared
+  5  the rerun (without --set) did not match: the line names the first differing tick"""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -237,15 +278,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``hil rerun`` as a command: exit 0 a normal end, 2 a file or override that cannot be rerun."""
-    p = argparse.ArgumentParser(prog="hil rerun", description=DESCRIPTION)
+    """``hil rerun`` as a command: exit 0 a normal end that matched, 2 a file or override that cannot
+    be rerun, 5 a rerun that did not match (``EXIT_STATUSES``)."""
+    p = argparse.ArgumentParser(prog="hil rerun", description=DESCRIPTION, epilog=EXIT_STATUSES,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     add_arguments(p)
     args = p.parse_args(argv)
     try:
         return rerun(args.recording, record_path=args.record, sets=args.sets)
     except RerunError as err:
-        print(f"hil rerun: {err}", file=sys.stderr)
+        hil_log.say(f"rerun: {err}", level=logging.ERROR)
         return 2
     except ConfigError as err:
-        print(f"hil: config error: {err}", file=sys.stderr)
+        hil_log.say(f"config error: {err}", level=logging.ERROR)
         return 2
