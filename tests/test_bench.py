@@ -152,7 +152,7 @@ def test_a_whole_bench_writes_markdown_plots_and_json(tmp_path: Path, capsys: py
     assert "## default" in md and "Small bench of the tests." in md and "max ratio" in md
     assert "**window**" in md  # the metric definitions
     pngs = sorted(p.name for p in out.glob("*.png"))
-    assert pngs == ["default-fd_N=10.png", "default-fd_N=5.png"]
+    assert pngs == ["default-fd_N=10.png", "default-fd_N=5.png", "summary.png"]
     assert all((out / p).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
 
 

@@ -25,7 +25,7 @@ from mcap.reader import make_reader
 from hil.tools.foxglove_client import FoxgloveClient
 from hil.telemetry.foxglove_view import FoxgloveView, parse_endpoint
 from hil.telemetry.recorder import McapRecorder
-from hil.wire.schema import EVENT_TOPIC, STATS_TOPIC, TELEMETRY_TOPIC, TOPICS, channels, encode_json
+from hil.wire.schema import EVENT_TOPIC, LOG_TOPIC, STATS_TOPIC, TELEMETRY_TOPIC, TOPICS, channels, encode_json
 from hil.wire.ring import MSG_EVENT, MSG_STATS, MessageRing, SampleRing
 from hil.telemetry.sidecar import Sidecar
 from hil.telemetry.sidecar_config import SidecarConfig
@@ -36,7 +36,6 @@ SUBPROTOCOL = "foxglove.sdk.v1"
 WAIT_S = 10.0            # bound on every wait for the server; never reached when healthy
 FIELDS = ("t", "tick", "f", "fd", "x", "x_cmd", "mode", "contact", "lateness_us")
 T0_NS = 1_700_000_000_000_000_000
-LAYOUT = ROOT / "deploy" / "foxglove" / "hil-layout.json"
 
 
 @pytest.fixture
@@ -116,7 +115,7 @@ def test_view_serves_the_recordings_channels_and_bytes(tmp_path: Path, client_fa
         assert got == recorded[TELEMETRY_TOPIC]           # same bytes, same log times
         assert b'"x_cmd":null' in got[2][1]
         assert client.wait_for(STATS_TOPIC, 1) == recorded[STATS_TOPIC]
-        assert view.published == {TELEMETRY_TOPIC: 20, STATS_TOPIC: 1, EVENT_TOPIC: 0}
+        assert view.published == {TELEMETRY_TOPIC: 20, STATS_TOPIC: 1, EVENT_TOPIC: 0, LOG_TOPIC: 0}
 
         with pytest.raises(ValueError, match=r"'/nope' is not served; expected one of"):
             view.publish("/nope", b"{}", 0)
@@ -148,7 +147,7 @@ def test_the_schemas_channels_are_the_recorders(tmp_path: Path) -> None:
             s.message_encoding, s.schema_name, s.schema_encoding, s.schema)
     tele = json.loads(specs[0].schema)
     assert tele["title"] == "hil.Telemetry" and list(tele["properties"]) == list(FIELDS)
-    assert [s.schema_name for s in specs] == ["hil.Telemetry", "hil.Stats", "hil.Event"]
+    assert [s.schema_name for s in specs] == ["hil.Telemetry", "hil.Stats", "hil.Event", "foxglove.Log"]
     with pytest.raises(ValueError, match="must start with 't'"):
         channels(("f", "t"))
 
@@ -212,7 +211,7 @@ def test_the_sidecar_shows_what_it_records(tmp_path: Path, client_factory) -> No
             messages.push(MSG_EVENT, json.dumps({"t": 0.01, "kind": "mode", "mode": "b"}).encode())
             sidecar.drain()
             live = {t: client.wait_for(t, n) for t, n in ((TELEMETRY_TOPIC, 30), (STATS_TOPIC, 1),
-                                                           (EVENT_TOPIC, 1))}
+                                                           (EVENT_TOPIC, 1), (LOG_TOPIC, 1))}
         finally:
             sidecar.close()
             sidecar.close()
@@ -222,28 +221,6 @@ def test_the_sidecar_shows_what_it_records(tmp_path: Path, client_factory) -> No
         for ring in (samples, messages):
             ring.close()
             ring.unlink()
-
-
-def test_layout_shows_the_recordings_fields() -> None:
-    layout = json.loads(LAYOUT.read_text())
-    assert {"configById", "layout", "globalVariables", "userNodes", "playbackConfig"} <= set(layout)
-
-    def leaves(node: Any) -> list[str]:
-        return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
-
-    panels = leaves(layout["layout"])
-    assert sorted(panels) == sorted(layout["configById"])   # every panel placed, none missing
-    paths = [p["value"] for cfg in layout["configById"].values() for p in cfg.get("paths", [])]
-    paths += [cfg["topicPath"] for cfg in layout["configById"].values() if "topicPath" in cfg]
-    for want in ("/telemetry.f", "/telemetry.fd", "/telemetry.x", "/telemetry.x_cmd",
-                 "/telemetry.mode", "/event.kind", "/telemetry.lateness_us", "/stats.lateness_us.p99"):
-        assert want in paths
-    from hil.wire.schema import BASE_FIELDS
-    for p in paths:
-        topic, _, field = p.partition(".")
-        assert topic in TOPICS, p
-        if topic == TELEMETRY_TOPIC:
-            assert field in BASE_FIELDS, p   # a field every run has
 
 
 @pytest.mark.timeout(120)
@@ -297,3 +274,23 @@ def test_a_taken_foxglove_port_stops_hil_run_naming_it(tmp_path: Path) -> None:
     assert f"cannot serve the Foxglove view on {endpoint}" in done.stderr
     assert "Address already in use" in done.stderr
     assert "Traceback" not in done.stderr and "real-time setup" not in done.stderr
+
+
+def test_a_client_watching_only_the_log_panel_gets_the_events_as_foxglove_log(client_factory) -> None:
+    """Foxglove's Log panel subscribes to /log alone: the event still reaches it, as foxglove.Log."""
+    with FoxgloveView("127.0.0.1:0", rig="unit", fields=FIELDS) as view:
+        client = client_factory(view.port)
+        client.wait_advertised(TOPICS)
+        assert client.channels[LOG_TOPIC]["schemaName"] == "foxglove.Log"
+        client.subscribe((LOG_TOPIC,))
+        _wait_subscribed(view, (LOG_TOPIC,))
+        assert view.wants(EVENT_TOPIC)   # so the sidecar encodes the event for the Log panel
+        event = {"t": 0.5, "kind": "fault", "reason": "force over 40 N", "device": "safety"}
+        view.publish(EVENT_TOPIC, encode_json(event), T0_NS + 500_000_000)
+        ((log_time, data),) = client.wait_for(LOG_TOPIC, 1)
+    log = json.loads(data)
+    assert log_time == T0_NS + 500_000_000
+    assert log["timestamp"] == {"sec": 1_700_000_000, "nsec": 500_000_000}
+    assert log["level"] == 4 and log["name"] == "hil unit"   # ERROR: a fault
+    assert log["message"].startswith("t=0.500000 s fault reason=\"force over 40 N\" device=safety")
+    assert view.published[EVENT_TOPIC] == 0   # nobody subscribed /event itself

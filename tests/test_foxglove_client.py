@@ -8,7 +8,7 @@ import pytest
 
 from hil.tools.foxglove_client import SUBPROTOCOLS, ClientProcess, FoxgloveClient
 from hil.telemetry.foxglove_view import FoxgloveView
-from hil.wire.schema import EVENT_TOPIC, STATS_TOPIC, TELEMETRY_TOPIC, TOPICS, encode_json
+from hil.wire.schema import EVENT_TOPIC, LOG_TOPIC, STATS_TOPIC, TELEMETRY_TOPIC, TOPICS, encode_json
 from rigutil import free_port
 
 FIELDS = ("t", "tick", "f", "fd", "x", "x_cmd", "mode", "contact", "lateness_us")
@@ -43,9 +43,9 @@ def test_client_subscribes_to_all_counts_and_keeps(keep: bool) -> None:
         view.publish_samples(_rows(25), T0_NS)
         view.publish(STATS_TOPIC, encode_json({"t": 0.025, "ticks": 25}), T0_NS + 25_000_000)
         view.publish(EVENT_TOPIC, encode_json({"t": 0.01, "kind": "mode", "mode": "b"}), T0_NS + 10_000_000)
-        for topic, n in ((TELEMETRY_TOPIC, 25), (STATS_TOPIC, 1), (EVENT_TOPIC, 1)):
+        for topic, n in ((TELEMETRY_TOPIC, 25), (STATS_TOPIC, 1), (EVENT_TOPIC, 1), (LOG_TOPIC, 1)):
             c.wait_for(topic, n)
-        assert c.counts == {TELEMETRY_TOPIC: 25, STATS_TOPIC: 1, EVENT_TOPIC: 1}
+        assert c.counts == {TELEMETRY_TOPIC: 25, STATS_TOPIC: 1, EVENT_TOPIC: 1, LOG_TOPIC: 1}
         assert c.first_log_time_ns[TELEMETRY_TOPIC] == T0_NS + 1_000_000
         assert b'"tick":1' in c.first_payload[TELEMETRY_TOPIC]
         if keep:

@@ -66,7 +66,7 @@ def test_write_and_read_back_every_sample(tmp_path: Path) -> None:
         reader = make_reader(f)
         summary = reader.get_summary()
         assert summary is not None and summary.statistics is not None
-        assert summary.statistics.message_count == len(rows) + 4
+        assert summary.statistics.message_count == len(rows) + 4 + 2  # each event again on /log (foxglove.Log)
         assert summary.statistics.chunk_count >= 3   # flushed about once per second of t
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
         assert meta["hil"]["rig"] == "bench"
@@ -85,7 +85,9 @@ def test_write_and_read_back_every_sample(tmp_path: Path) -> None:
     tele_schema = json.loads(schemas[TELEMETRY_TOPIC].data)
     assert schemas[TELEMETRY_TOPIC].encoding == "jsonschema"
     assert list(tele_schema["properties"]) == list(FIELDS)
-    assert all(p["type"] == ["number", "null"] for p in tele_schema["properties"].values())  # null: not finite
+    from hil.wire.schema import INTEGER_FIELDS  # tick, mode, contact, valid: whole numbers, written as integers
+    assert all(p["type"] == ["integer" if k in INTEGER_FIELDS else "number", "null"]  # null: not finite
+               for k, p in tele_schema["properties"].items())
     assert tele_schema["properties"]["f"]["title"] == "f [N]"
 
     telemetry = got[TELEMETRY_TOPIC]

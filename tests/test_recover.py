@@ -117,8 +117,9 @@ def test_recording_cut_by_sigkill_is_recovered_whole(tmp_path: Path) -> None:
     meta, schemas, channels = _meta_and_schemas(out)
     assert meta["hil"]["rig"] == "kill" and meta["hil"]["k"] == "v"
     assert json.loads(meta["hil"]["fields"]) == list(FIELDS)
-    assert [s[0] for s in schemas.values()] == ["hil.Telemetry", "hil.Stats", "hil.Event"]
-    assert [c[0] for c in channels.values()] == [TELEMETRY_TOPIC, STATS_TOPIC, EVENT_TOPIC]
+    # events are also written as foxglove.Log on /log, for Foxglove's Log panel
+    assert [s[0] for s in schemas.values()] == ["hil.Telemetry", "hil.Stats", "hil.Event", "foxglove.Log"]
+    assert [c[0] for c in channels.values()] == [TELEMETRY_TOPIC, STATS_TOPIC, EVENT_TOPIC, "/log"]
     # the readable prefix is copied byte for byte; only the tail past it was dropped
     data, rec = path.read_bytes(), out.read_bytes()
     keep = len(data) - report.unreadable_bytes
@@ -237,5 +238,5 @@ def test_existing_output_is_refused(finished: Path, tmp_path: Path,
     out = tmp_path / "elsewhere.mcap"
     assert recover_cli(str(src), str(out)) == 0
     line = capsys.readouterr().out
-    assert line.count("\n") == 1 and str(out) in line and "3504 messages" in line
+    assert line.count("\n") == 1 and str(out) in line and "3508 messages" in line  # 3500 samples, 4 events and their 4 /log twins
     assert "already finished" in line

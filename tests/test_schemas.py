@@ -36,7 +36,7 @@ def _messages(path: Path) -> dict[str, tuple[dict, list[dict]]]:
 
 def test_every_message_validates_against_its_channels_schema(faulted_run: Path) -> None:
     by_topic = _messages(faulted_run)
-    assert set(by_topic) == {"/telemetry", "/stats", "/event"}
+    assert set(by_topic) == {"/telemetry", "/stats", "/event", "/log"}
     for topic, (schema, messages) in by_topic.items():
         jsonschema.Draft202012Validator.check_schema(schema)
         validator = jsonschema.Draft202012Validator(schema)
@@ -64,3 +64,21 @@ def test_the_validator_refuses_what_the_schema_excludes(faulted_run: Path) -> No
     stats_schema, stats = by_topic["/stats"]
     with pytest.raises(jsonschema.ValidationError):
         jsonschema.validate({k: v for k, v in stats[0].items() if k != "ticks"}, stats_schema)
+
+
+def test_every_event_is_also_a_foxglove_log_message(faulted_run: Path) -> None:
+    """Foxglove's Log panel reads /log: one foxglove.Log per event, same log time, faults as ERROR."""
+    with open(faulted_run, "rb") as fh:
+        by_topic: dict[str, list[tuple[int, dict]]] = {}
+        names: dict[str, str] = {}
+        for schema, channel, message in make_reader(fh).iter_messages(topics=["/event", "/log"]):
+            by_topic.setdefault(channel.topic, []).append((message.log_time, json.loads(message.data)))
+            names[channel.topic] = schema.name
+    assert names["/log"] == "foxglove.Log"
+    events, logs = by_topic["/event"], by_topic["/log"]
+    assert [lt for lt, _ in logs] == [lt for lt, _ in events]
+    for (lt, e), (_, log) in zip(events, logs):
+        assert log["timestamp"]["sec"] * 1_000_000_000 + log["timestamp"]["nsec"] == lt
+        assert e["kind"] in log["message"]
+        assert log["level"] == (4 if e["kind"] == "fault" else log["level"])
+    assert any(log["level"] == 4 for _, log in logs)  # the silent sensor's fault, as ERROR

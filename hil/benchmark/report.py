@@ -17,6 +17,8 @@ Decisions taken here:
 * Where the paper gives a figure for a row, the row shows it beside ours and its ratio
   (ours / paper); a rig's own ``[bench] notes`` say which assumption decides a difference. The
   report never judges a paper figure "reproduced" by a tolerance: it prints both.
+* The summary figure (``hil.benchmark.summary_figure``) is drawn with the PNGs and shown first,
+  under its own heading; ``--no-plots`` skips it with them.
 """
 from __future__ import annotations
 
@@ -30,6 +32,7 @@ from typing import Any
 from hil.config.bench import BenchConfig
 from hil.benchmark.metrics import __doc__ as METRICS_DOC
 from hil.benchmark.spread import beats
+from hil.benchmark.summary_figure import write_summary_figure
 
 #: units of the figures, by row key
 UNITS = {"fd_N": "N", "max_err_N": "N", "rms_err_N": "N", "overshoot_pct": "%", "settling_s": "s", "off_contact_pct": "%"}
@@ -203,6 +206,10 @@ def write_report(rows: Sequence[Mapping[str, Any]], benches: Mapping[str, BenchC
     doc = (METRICS_DOC or "").split("Decisions taken here:")[0]
     lines += [ln[0:] for ln in doc.splitlines()[2:]]
     lines += [""]
+    # with the PNGs (not under --no-plots): every rig's errors against its sweep, and the paper's
+    summary = write_summary_figure(rows, benches, out_dir, comparisons) if plots else None
+    if summary is not None:
+        lines += ["## Summary", "", f"![every rig's error against its sweep, and the paper's]({Path(summary).name})", ""]
     for rig in rigs:
         lines += _rig_section(rig, [r for r in rows if r["rig"] == rig], benches[rig], plots)
     path = Path(out_dir) / "bench.md"

@@ -3,6 +3,16 @@
 Contact is made when the force exceeds the threshold, and lost when it has stayed below half of
 it for ``task.contact_lost_after_s`` (an adhesive contact held at fd = 0 reads ~0 N plus noise:
 a single low reading is not a loss). The hysteresis keeps noise at the threshold from toggling it.
+
+Decisions taken here:
+
+* Contact is judged only on a tared force: the loop (``hil.runtime.loop_faults``) skips
+  :meth:`ContactState.update` while ``Conditioner.is_tared`` is false. Before the tare the force
+  is the sensor's static offset (1.5 N on the default rig, above its 1 N threshold), and a fault
+  that ends ``init`` used to have that tick judge it: a ``contact_made`` with the untared force
+  and x = null (issue 20). The mode alone (``!= init``) was a proxy for the tare and missed
+  that path. A tare commanded during a run (in free space, by its guard) pauses the judgement
+  for its frames too: its readings are about to be re-zeroed.
 """
 from __future__ import annotations
 

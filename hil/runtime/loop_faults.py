@@ -80,6 +80,8 @@ class FaultHandling:
 
     # -- contact, the safe stop and faults -----------------------------------------------------
     def _update_contact(self, t: float, f: float, x: float) -> None:
+        if not self.cond.is_tared:  # untared (a fault ended init, a tare runs): the static offset is no contact
+            return
         change = self.contact.update(t, f)
         if change == "made":
             self.position.contact_made(x)

@@ -42,18 +42,37 @@ Decisions taken here:
   ``foxglove.websocket.v1`` (same messages); a client that offers only the old name is refused
   with HTTP 400. Current Foxglove apps offer both.
 * Foxglove's server name is ``hil <rig>``, so the connection dialog says which rig it is.
+* Every ``/event`` published is also published on ``/log`` as ``foxglove.Log``
+  (``hil.wire.schema.event_log``, as the recorder writes it), so Foxglove's Log panel lists the
+  events live; :meth:`FoxgloveView.wants` on ``/event`` is true when either is subscribed, so the
+  sidecar encodes an event for a client that watches only the Log panel.
+* The end of a run: :meth:`FoxgloveView.close` first sends a status message (``CLOSE_REASON``,
+  info level: Foxglove shows it in its problems list) and then stops the server, which sends
+  every client a WebSocket close frame. foxglove-sdk 0.30 sends that frame without a status
+  code (a client reads 1005, "no status received", never 1006, "abnormal closure"), and its
+  Python API offers no way to choose one, so the status message is what says why. The SDK has
+  no flush either: the status is given ``CLOSE_GRACE_S`` (50 ms, once per run, in the sidecar's
+  shutdown, never in the loop) to leave before ``stop()``, which drops unsent messages.
 """
 from __future__ import annotations
 
+import json
+import time
 from collections.abc import Sequence
 
 import foxglove
 
-from hil.wire.schema import TELEMETRY_TOPIC, ChannelSpec, RowEncoder, number_texts
+from hil.system.log import quiet_libraries
+from hil.wire.schema import EVENT_TOPIC, LOG_TOPIC, TELEMETRY_TOPIC, ChannelSpec, RowEncoder, encode_json, event_log
+from hil.wire.schema import number_texts
 from hil.wire.schema import channels as _channels
 
 MESSAGE_BACKLOG = 4096
 """Data messages queued per client before the oldest is dropped: about 4 s of samples at 1 kHz."""
+CLOSE_REASON = "run ended"
+"""The status message every client gets just before the server closes at the end of a run."""
+CLOSE_GRACE_S = 0.05
+"""Time the server's threads get to send that status before the server stops, s (once per run)."""
 
 
 def parse_endpoint(endpoint: str) -> tuple[str, int]:
@@ -106,8 +125,10 @@ class FoxgloveView:
         self._n = len(self.fields)
         self._rows = RowEncoder(self.fields)  # the recording's encoding: the test holds them byte-equal
         self._closed = False
+        self.rig = rig
         specs = tuple(channels) if channels is not None else _channels(fields)
         self.published = {s.topic: 0 for s in specs}
+        quiet_libraries()  # foxglove-sdk's "Dropping client ...: handshake failed" is debug noise (hil.system.log)
         self._context = foxglove.Context()
         self._channels: dict[str, foxglove.Channel] = {}
         try:
@@ -138,8 +159,15 @@ class FoxgloveView:
         Returns:
             True if some client would receive a message published there; False after close.
         """
+        if self._closed:
+            return False
+        if topic == EVENT_TOPIC and self._has_sinks(LOG_TOPIC):
+            return True  # the Log panel's copy is made from the event
+        return self._has_sinks(topic)
+
+    def _has_sinks(self, topic: str) -> bool:
         channel = self._channels.get(topic)
-        return not self._closed and channel is not None and channel.has_sinks()
+        return channel is not None and channel.has_sinks()
 
     def publish(self, topic: str, payload: bytes, log_time_ns: int) -> None:
         """Send one message to the clients subscribed to topic; never waits for a client.
@@ -161,10 +189,22 @@ class FoxgloveView:
         if not isinstance(payload, (bytes, bytearray, memoryview)):
             raise ValueError(f"FoxgloveView.publish: payload must be bytes (the recorded JSON "
                              f"message), got {type(payload).__name__}")
+        if topic == EVENT_TOPIC and self._has_sinks(LOG_TOPIC):
+            self._publish_log(bytes(payload), int(log_time_ns))
         if not channel.has_sinks():
             return  # nobody subscribed: skip the copy into Rust
         channel.log(bytes(payload), log_time=int(log_time_ns))
         self.published[topic] += 1
+
+    def _publish_log(self, event: bytes, log_time_ns: int) -> None:
+        """The event again on ``/log`` as ``foxglove.Log`` (events are rare: decoding is cheap here)."""
+        try:
+            d = json.loads(event)
+        except ValueError:
+            return  # not JSON: the recording's /event has the same bytes, and no /log entry either
+        if isinstance(d, dict):
+            self._channels[LOG_TOPIC].log(encode_json(event_log(d, log_time_ns, self.rig)), log_time=log_time_ns)
+            self.published[LOG_TOPIC] = self.published.get(LOG_TOPIC, 0) + 1
 
     def publish_samples(self, rows: Sequence[Sequence[float]], t0_ns: int,
                         texts: Sequence[Sequence[str]] | None = None) -> None:
@@ -196,14 +236,20 @@ class FoxgloveView:
         self.published[TELEMETRY_TOPIC] += len(rows)
 
     def close(self) -> None:
-        """Stop the server and close the channels (idempotent); clients see the socket close."""
+        """Stop the server and close the channels (idempotent): clients get a status message saying
+        the run ended (:data:`CLOSE_REASON`), then a WebSocket close frame."""
         if self._closed:
             return
         self._closed = True
         try:
             server = getattr(self, "_server", None)
             if server is not None:
-                server.stop()
+                try:
+                    server.publish_status(CLOSE_REASON, foxglove.websocket.StatusLevel.Info, id="hil-run-ended")
+                    # the SDK has no flush and stop() drops what its writer threads have not sent yet
+                    time.sleep(CLOSE_GRACE_S)
+                finally:
+                    server.stop()
         finally:
             for channel in self._channels.values():
                 channel.close()

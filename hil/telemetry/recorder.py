@@ -71,7 +71,7 @@ from mcap.writer import CompressionType, Writer
 
 from hil.telemetry.mcap_batch import BatchAppender
 from hil.telemetry.mcap_index import DataIndex
-from hil.wire.schema import RowEncoder, channels, encode_json
+from hil.wire.schema import RowEncoder, channels, encode_json, event_log
 
 FLUSH_PERIOD_S = 1.0
 """Sample time between forced chunk flushes and fsyncs: the most a killed run or a power loss
@@ -207,7 +207,8 @@ class McapRecorder:
         specs = channels(self.fields)
         self._schema_records = [(self._writer.register_schema(c.schema_name, c.schema_encoding, c.schema),
                                  c.schema_name, c.schema) for c in specs]
-        self._tele, self._stats, self._event = (
+        self._rig = rig  # the name of each /log message
+        self._tele, self._stats, self._event, self._log = (
             self._writer.register_channel(c.topic, c.message_encoding, r[0])
             for c, r in zip(specs, self._schema_records))
         # The writer puts schemas and channels into the first chunk; the failure path's
@@ -218,7 +219,7 @@ class McapRecorder:
         self._index.channels.update(
             (cid, Channel(id=cid, topic=c.topic, message_encoding=c.message_encoding, metadata={},
                           schema_id=r[0]))
-            for cid, c, r in zip((self._tele, self._stats, self._event), specs, self._schema_records))
+            for cid, c, r in zip((self._tele, self._stats, self._event, self._log), specs, self._schema_records))
         now_ns = time.time_ns()
         meta = {
             "rig": rig,
@@ -378,7 +379,7 @@ class McapRecorder:
         self._write_json(self._stats, d, log_time_ns)
 
     def write_event(self, d: Mapping[str, Any], log_time_ns: int) -> None:
-        """Append one event object to ``/event``.
+        """Append one event object to ``/event``, and the same event as ``foxglove.Log`` to ``/log``.
 
         Args:
             d: JSON-serializable event description (non-finite numbers are written as null).
@@ -389,6 +390,8 @@ class McapRecorder:
             TypeError: if d is not JSON-serializable.
         """
         self._write_json(self._event, d, log_time_ns)
+        # the same event for Foxglove's Log panel (hil.wire.schema.event_log)
+        self._write_json(self._log, event_log(d, log_time_ns, self._rig), log_time_ns)
 
     def finish(self) -> None:
         """Write the last chunk, the summary and the index, and close the file (idempotent).

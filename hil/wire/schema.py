@@ -1,7 +1,7 @@
 """The sample schema: one declaration of what a telemetry sample is, read by every side.
 
 A sample is one row of floats per tick. Its fields, their units, the ``valid`` bits, the JSON
-encoding of a row and the MCAP schemas of the three channels are declared here once; the loop
+encoding of a row and the MCAP schemas of the four channels are declared here once; the loop
 (``hil.runtime.sample_row``) fills rows in this order, the rings carry them by position, the
 sidecar builds its state snapshot from :data:`STATE_FIELDS`, and the recorder and the Foxglove
 view encode and describe them with :class:`RowEncoder` and :func:`channels`.
@@ -27,6 +27,17 @@ Decisions taken here:
 * A sample's JSON is one orjson dump of the row, split at its commas and put into a per-run
   ``%`` template of the keys (about 1.5 µs a row, a third of ``repr`` per value); messages and
   events stay on ``json`` (a handful a second).
+* ``tick``, ``mode``, ``contact`` and ``valid`` (:data:`INTEGER_FIELDS`) are whole numbers in a
+  float64 row; :class:`RowEncoder` writes them as JSON integers (``"tick":12``; orjson's
+  ``12.0`` with its ``.0`` cut, so a non-integral value, never expected, would still be written
+  as it is) and their schema type is ``integer``. Recordings made before carry ``12.0``: every
+  reader here takes both (JSON numbers, read as floats). :func:`number_texts` keeps the float
+  texts, because the zenoh rows (``hil.telemetry.publisher``) are arrays of numbers of one type.
+* ``/log`` carries every event again as Foxglove's ``foxglove.Log`` (its JSON schema's
+  properties and required keys, :data:`LOG_SCHEMA`), because Foxglove's Log panel reads only
+  that schema; ``/event`` stays the structured record every tool reads. The level follows the
+  kind (:func:`event_log`): an event is not a log line, so the mapping is this module's choice.
+  ``file`` and ``line`` are required by the schema and mean nothing here: ``""`` and 0.
 """
 from __future__ import annotations
 
@@ -43,13 +54,17 @@ STATS_TOPIC = "/stats"
 """The channel of the loop's statistics (about 1 Hz), schema ``hil.Stats``."""
 EVENT_TOPIC = "/event"
 """The channel of the events, schema ``hil.Event``."""
-TOPICS = (TELEMETRY_TOPIC, STATS_TOPIC, EVENT_TOPIC)
+LOG_TOPIC = "/log"
+"""Every event again as a ``foxglove.Log`` message (:func:`event_log`), for Foxglove's Log panel."""
+TOPICS = (TELEMETRY_TOPIC, STATS_TOPIC, EVENT_TOPIC, LOG_TOPIC)
 """Every channel of a recording, in the order they are registered."""
 
 #: the fields every sample carries, before the axis's and the controller's own
 BASE_FIELDS = ("t", "tick", "f", "fd", "x", "x_cmd", "mode", "contact", "f_true", "lateness_us", "valid")
 #: bits of the sample field ``valid``: the device delivered a fresh reading for this tick
 VALID_FT, VALID_AXIS, VALID_MOTION = 1, 2, 4
+#: the fields whose values are whole numbers: written as JSON integers (``12``, not ``12.0``)
+INTEGER_FIELDS = frozenset({"tick", "mode", "contact", "valid"})
 STATE_FIELDS = ("t", "f", "fd", "x", "x_cmd", "mode", "contact")
 """Sample fields the sidecar's state snapshot is built from; a run's fields must include them."""
 
@@ -145,7 +160,8 @@ def telemetry_schema(fields: Sequence[str]) -> dict[str, Any]:
         unit = field_unit(name)
         what = _KNOWN_FIELDS[name][0] if name in _KNOWN_FIELDS else name
         props[name] = {
-            "type": ["number", "null"],  # null: not finite (JSON has no NaN)
+            # null: not finite (JSON has no NaN)
+            "type": ["integer" if name in INTEGER_FIELDS else "number", "null"],
             "title": f"{name} [{unit}]" if unit else name,
             "description": (f"{what}, in {unit}" if unit else what)
             + " (null when not finite)",
@@ -202,12 +218,72 @@ EVENT_SCHEMA: Mapping[str, Any] = {
 """``/event``: every event has a ``kind``; the other keys depend on it (listed where common)."""
 
 
+LOG_SCHEMA: Mapping[str, Any] = {
+    "title": "foxglove.Log", "type": "object", "description": "A log message",
+    "properties": {
+        "timestamp": {"type": "object", "title": "time", "description": "Timestamp of log message",
+                      "properties": {"sec": {"type": "integer", "minimum": 0},
+                                     "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}},
+        "level": {"title": "foxglove.LogLevel", "description": "Log level",
+                  "oneOf": [{"title": name, "const": i} for i, name in
+                            enumerate(("UNKNOWN", "DEBUG", "INFO", "WARNING", "ERROR", "FATAL"))]},
+        "message": {"type": "string", "description": "Log message"},
+        "name": {"type": "string", "description": "Process or node name"},
+        "file": {"type": "string", "description": "Filename"},
+        "line": {"type": "integer", "minimum": 0, "description": "Line number in the file"},
+    },
+    "required": ["timestamp", "level", "message", "name", "file", "line"],
+}
+"""``/log``: Foxglove's own ``foxglove.Log`` JSON schema (its required fields), so its Log panel reads it."""
+
+LOG_INFO, LOG_WARNING, LOG_ERROR = 2, 3, 4
+"""``foxglove.LogLevel`` values used for events."""
+_ERROR_KINDS = frozenset({"fault", "escalated", "recording_stopped", "telemetry_dropped"})
+_WARNING_KINDS = frozenset({"contact_lost", "refused", "command_refusals", "disabled"})
+_EVENT_WORDS = ("mode", "previous", "why", "reason", "device", "error", "verb", "by", "accepted", "f", "x")
+
+
+def event_log(d: Mapping[str, Any], log_time_ns: int, rig: str) -> dict[str, Any]:
+    """One event as a ``foxglove.Log`` message (:data:`LOG_SCHEMA`).
+
+    The level follows the kind (faults and a stopped recording are errors, a lost contact or a
+    refused command a warning, the rest info); the message is the kind and the event's other
+    keys as ``key=value`` in a fixed order (the known keys first, then the rest by name).
+
+    Args:
+        d: the event as ``/event`` holds it.
+        log_time_ns: its log time, ns since the Unix epoch (the timestamp).
+        rig: the rig's name (the Log message's ``name``: who logged it).
+
+    Returns:
+        The Log message as a dict, for :func:`encode_json`.
+    """
+    kind = str(d.get("kind", "event"))
+    level = LOG_ERROR if kind in _ERROR_KINDS else LOG_WARNING if kind in _WARNING_KINDS else LOG_INFO
+    keys = [k for k in _EVENT_WORDS if k in d] + sorted(k for k in d if k not in _EVENT_WORDS and k not in ("t", "kind"))
+    words = [kind] + [f"{k}={_log_value(d[k])}" for k in keys]
+    t = d.get("t")
+    if isinstance(t, (int, float)) and math.isfinite(t):
+        words.insert(0, f"t={t:.6f} s")
+    sec, nsec = divmod(max(int(log_time_ns), 0), 1_000_000_000)
+    return {"timestamp": {"sec": sec, "nsec": nsec}, "level": level, "message": " ".join(words),
+            "name": f"hil {rig}", "file": "", "line": 0}
+
+
+def _log_value(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.6g}" if math.isfinite(v) else "null"
+    if isinstance(v, str):
+        return v if v and " " not in v else json.dumps(v)
+    return json.dumps(v, default=str, separators=(",", ":"))
+
+
 @dataclass(frozen=True)
 class ChannelSpec:
     """One channel of a recording (and of the live Foxglove view).
 
     Attributes:
-        topic: the topic name (``/telemetry``, ``/stats``, ``/event``).
+        topic: the topic name (``/telemetry``, ``/stats``, ``/event``, ``/log``).
         message_encoding: the message encoding (``json``).
         schema_name: the schema's name (``hil.Telemetry`` ...).
         schema_encoding: the schema's encoding (``jsonschema``).
@@ -233,6 +309,7 @@ def channels(fields: Sequence[str]) -> tuple[ChannelSpec, ...]:
                     json.dumps(telemetry_schema(fields)).encode()),
         ChannelSpec(STATS_TOPIC, "json", "hil.Stats", "jsonschema", json.dumps(STATS_SCHEMA).encode()),
         ChannelSpec(EVENT_TOPIC, "json", "hil.Event", "jsonschema", json.dumps(EVENT_SCHEMA).encode()),
+        ChannelSpec(LOG_TOPIC, "json", "foxglove.Log", "jsonschema", json.dumps(LOG_SCHEMA).encode()),
     )
 
 
@@ -317,14 +394,26 @@ class RowEncoder:
 
         self.fields = check_fields(fields)
         self._dumps = orjson.dumps
+        self._ints = tuple(i for i, f in enumerate(self.fields) if f in INTEGER_FIELDS)
         keys = [json.dumps(f).replace("%", "%%") for f in self.fields]
         self.text_template = "{" + ",".join(f"{k}:%s" for k in keys) + "}"
         self._bytes_template = self.text_template.encode()
 
     def encode(self, row: Sequence[float]) -> bytes:
         """One row's JSON bytes."""
-        return self._bytes_template % tuple(_number_bytes(self._dumps, row))
+        values = _number_bytes(self._dumps, row)
+        for i in self._ints:
+            v = values[i]
+            if v.endswith(b".0"):
+                values[i] = v[:-2]
+        return self._bytes_template % tuple(values)
 
     def encode_texts(self, texts: Sequence[str]) -> bytes:
         """One row's JSON bytes from its :func:`number_texts`, already computed (the same bytes)."""
+        if self._ints:
+            texts = list(texts)
+            for i in self._ints:
+                v = texts[i]
+                if v.endswith(".0"):
+                    texts[i] = v[:-2]
         return (self.text_template % tuple(texts)).encode()
