@@ -60,8 +60,9 @@ def test_seeds_out_of_range_are_refused(capsys) -> None:  # type: ignore[no-unty
 
 def test_a_bench_on_two_seeds_shows_the_spread(tmp_path: Path) -> None:
     rows, md, _wall = bench([SEED004], controllers=["impedance"], out=str(tmp_path / "b"), jobs=2, plots=False, seeds=2)
-    # two scenarios, two controllers (the k = 0 baseline asked for, the paper's baseline run anyway), two seeds
-    assert len(rows) == 2 * 2 * 2
+    # three scenarios (sine, ramp, fast), two controllers (the k = 0 baseline asked for, the paper's
+    # baseline run anyway), two seeds
+    assert len(rows) == 3 * 2 * 2
     assert {r["controller"] for r in rows} == {"impedance", "fixed_reference"}
     assert len({r["seed"] for r in rows}) == 2
     text = Path(md).read_text()

@@ -58,3 +58,46 @@ def test_bad_paths_name_the_key(text: str, key: str, words: str) -> None:
         _path(text)
     assert exc.value.key == f"axes.feed.path.{key}"
     assert words in str(exc.value)
+
+
+def test_a_sum_path_adds_a_sine_and_a_drift_without_points() -> None:
+    """Issue 19: a sine plus a drift took a 401-point ``points`` path; a ``sum`` says it in two parts."""
+    p = _path('{ shape = "sum", start_s = 1.0, parts = ['
+              '{ shape = "sine", amplitude_m = 0.002, period_s = 4.0, cycles = 2 }, '
+              '{ shape = "line", speed_m_per_s = 0.001, length_m = 0.01, start_s = 0.5 } ] }')
+    assert p.offset_m(0.9) == 0.0
+    assert p.offset_m(2.0) == pytest.approx(0.002 + 0.0005)  # a quarter period in, half a second of drift
+    assert p.offset_m(4.0) == pytest.approx(-0.002 + 0.0025)
+    assert p.end_s == pytest.approx(1.0 + 10.5)  # the line ends last (0.5 s + 10 s after the sum's start)
+    assert p.offset_m(20.0) == pytest.approx(0.01)
+    assert p.speed_m_per_s == pytest.approx(2 * math.pi * 0.002 / 4.0 + 0.001)
+
+
+def test_a_sine_with_a_ramp_in_starts_at_rest_and_reaches_its_amplitude() -> None:
+    plain = _path('{ shape = "sine", amplitude_m = 0.002, period_s = 1.0, cycles = 4 }')
+    gentle = _path('{ shape = "sine", amplitude_m = 0.002, period_s = 1.0, cycles = 4, ramp_in_s = 2.0 }')
+    dt = 1e-6
+    assert plain.offset_m(dt) / dt == pytest.approx(2 * math.pi * 0.002, rel=1e-3)  # the old sine: full speed at once
+    assert abs(gentle.offset_m(dt) / dt) < 1e-6  # the gentle one starts at rest
+    assert gentle.offset_m(0.25) == pytest.approx(0.002 * 0.5 * (1 - math.cos(math.pi * 0.125)))
+    assert gentle.offset_m(2.25) == pytest.approx(plain.offset_m(2.25))  # whole after the ramp
+    assert gentle.speed_m_per_s == pytest.approx(0.002 * (2 * math.pi + math.pi / 4.0))
+
+
+@pytest.mark.parametrize("text, key, words", [
+    ('{ shape = "sum" }', "parts", "required"),
+    ('{ shape = "sum", parts = [] }', "parts", "a list of 1 to 16 paths"),
+    ('{ shape = "sum", parts = [{ shape = "sum", parts = [] }] }', "parts.0.shape", "'points'"),
+    ('{ shape = "sum", parts = [{ shape = "line", speed_m_per_s = 0.01 }] }', "parts.0.length_m", "required"),
+    ('{ shape = "sum", parts = [{ shape = "line", speed_m_per_s = 0.01, length_m = 1, lenght = 2 }] }',
+     "parts.0.lenght", "unknown key"),
+    ('{ shape = "sum", parts = [{ shape = "line", speed_m_per_s = 6, length_m = 1 }, '
+     '{ shape = "line", speed_m_per_s = 6, length_m = 1 }] }', "parts", "add up to at most 10 m/s"),
+    ('{ shape = "sine", amplitude_m = 0.002, period_s = 1.0, cycles = 1, ramp_in_s = 2.0 }', "ramp_in_s", "[0, 1]"),
+    ('{ shape = "sine", amplitude_m = 1.0, period_s = 1.0, cycles = 1, ramp_in_s = 0.1 }', "amplitude_m", "ramp-in"),
+])
+def test_bad_sum_and_ramp_in_paths_name_the_key(text: str, key: str, words: str) -> None:
+    with pytest.raises(ConfigError) as exc:
+        _path(text)
+    assert exc.value.key == f"axes.feed.path.{key}"
+    assert words in str(exc.value)

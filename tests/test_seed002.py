@@ -46,11 +46,15 @@ def test_the_rig_loads_with_its_bench_and_the_papers_table() -> None:
     b = cfg.bench
     assert b is not None and (b.baseline, b.method) == ("impedance", "variable_damping")
     assert b.sweep_key == "task.fd_N" and b.sweep_values == (1.0, 5.0, 10.0, 20.0)
-    assert b.paper["impedance"]["max_err_N"] == (0.32, 0.84, 1.63, 3.73)  # Table 1
-    assert b.paper["variable_damping"]["max_err_N"] == (0.07, 0.27, 0.55, 1.18)
+    # Table 1, once per variant (the paper's conditions, and the harder "bias" row measured against it)
+    assert b.paper["impedance"]["max_err_N"] == (0.32, 0.32, 0.84, 0.84, 1.63, 1.63, 3.73, 3.73)
+    assert b.paper["variable_damping"]["max_err_N"] == (0.07, 0.07, 0.27, 0.27, 0.55, 0.55, 1.18, 1.18)
     assert "reproduce" in b.notes
+    assert [v for v, _ in b.variants] == ["paper", "bias"]
     for sc in b.scenarios():  # every sweep value is a valid run of the rig
-        assert load_config(RIG, list(sc.sets)).task.fd_N == sc.value
+        cfg_sc = load_config(RIG, list(sc.sets))
+        assert cfg_sc.task.fd_N == sc.value
+        assert ("sensor_bias" in cfg_sc.scenario) == sc.name.endswith("/bias")
 
 
 def _set(key: str, value: Any) -> Any:

@@ -87,10 +87,10 @@ def test_the_rig_loads_and_checks() -> None:
     b = cfg.bench
     assert b is not None and (b.method, b.baseline) == ("moving_target", "impedance") and not b.paper
     names = [s.name for s in b.scenarios()]
-    assert names == ["sine", "ramp"]
+    assert names == ["sine", "ramp", "fast"]
     for s in b.scenarios():  # each is what hil run --set would run
         path = load_config(RIG, list(s.sets)).motion_axes[0].path
-        assert path.shape == {"sine": "sine", "ramp": "line"}[s.name]
+        assert path.shape == {"sine": "sine", "ramp": "line", "fast": "sum"}[s.name]
     assert load_config(RIG, list(b.scenarios()[1].sets)).motion_axes == cfg.motion_axes  # the rig's own path is the ramp
 
 

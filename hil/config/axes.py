@@ -13,8 +13,15 @@ Decisions taken here:
 * The force axis's position is its command device's (issue 17, Medium 11: another drive's position
   had the supervisor watch the wrong axis). No encoder of its own can be declared on an axis yet,
   so there is no other source to allow.
-* A motion axis follows a path (``hil.config.model.PathConfig``: line, sine or points) on a
+* A motion axis follows a path (``hil.config.model.PathConfig``: line, sine, points or sum) on a
   position command interface no other axis commands.
+* A ``sum`` path's ``parts`` are of the other shapes only (a sum of sums is a sum: one level says
+  everything and keeps the messages' keys short); at most ``MAX_PATH_PARTS``. Its peak speed is
+  bounded by the parts' speeds added, and that bound is what the 10 m/s limit checks (the true
+  peak is not computed: a bound that passes is safe).
+* A sine's ``ramp_in_s`` (a gentle start) may be at most the sine's length (``cycles *
+  period_s``); its peak speed is checked as ``A (2 pi / period + pi / (2 ramp_in_s))``, the
+  envelope's slope included.
 """
 from __future__ import annotations
 
@@ -104,10 +111,33 @@ def read_axes(path: str, t: Table, devices: Mapping[str, DeviceConfig]) -> tuple
     return force, tuple(motion)
 
 
-def _read_path(path: str, pt: Table) -> PathConfig:
-    """``[axes.<name>.path]`` of one shape (``PathConfig``); every key is the shape's own."""
-    shape = pt.string("shape", "line", PATH_SHAPES)
+#: most parts of a ``sum`` path
+MAX_PATH_PARTS = 16
+
+
+def _read_path(path: str, pt: Table, *, shapes: tuple[str, ...] = PATH_SHAPES) -> PathConfig:
+    """``[axes.<name>.path]`` of one shape (``PathConfig``); every key is the shape's own.
+
+    Raises:
+        ConfigError: a key missing, unknown or out of range, naming it and what was expected.
+    """
+    shape = pt.string("shape", "line", shapes)
     start = pt.number("start_s", 0.0, 0.0, 1.0e6)
+    if shape == "sum":
+        raw = pt.take("parts", REQUIRED)
+        if not isinstance(raw, list) or not 1 <= len(raw) <= MAX_PATH_PARTS:
+            raise ConfigError(path, pt.key("parts"), raw, f"a list of 1 to {MAX_PATH_PARTS} paths "
+                              "{ shape = 'line' | 'sine' | 'points', ... }")
+        parts = []
+        for i, entry in enumerate(raw):
+            et = Table(path, f"{pt.key('parts')}.{i}", entry)
+            parts.append(_read_path(path, et, shapes=tuple(s for s in PATH_SHAPES if s != "sum")))
+            et.done()
+        speed = sum(p.speed_m_per_s for p in parts)
+        if speed > 10.0:
+            raise ConfigError(path, pt.key("parts"), raw, f"parts whose peak speeds add up to at most 10 m/s "
+                              f"(these add up to {speed:.4g} m/s)")
+        return PathConfig(shape, speed, sum(p.offset_m(p.end_s) for p in parts), start, parts=tuple(parts))
     if shape == "line":
         accel = pt.number("accel_m_per_s2", None, 0.0, 1.0e3, lo_open=True) if "accel_m_per_s2" in pt.data else None
         return PathConfig(shape, pt.number("speed_m_per_s", REQUIRED, 0.0, 10.0, lo_open=True),
@@ -118,11 +148,13 @@ def _read_path(path: str, pt: Table) -> PathConfig:
         cycles = pt.number("cycles", REQUIRED, 0.5, 1.0e6)
         if abs(cycles * 2.0 - round(cycles * 2.0)) > 1e-9:
             raise ConfigError(path, pt.key("cycles"), cycles, "a whole number of half periods (the path ends at rest where it began)")
+        ramp = pt.number("ramp_in_s", 0.0, 0.0, cycles * period)
         speed = 2.0 * math.pi * abs(amp) / period
-        if speed > 10.0:
-            raise ConfigError(path, pt.key("amplitude_m"), amp, f"a peak speed 2 pi amplitude / period at most 10 m/s "
-                              f"(this one is {speed:.4g} m/s)")
-        return PathConfig(shape, speed, 0.0, start, amplitude_m=amp, period_s=period, cycles=cycles)
+        bound = speed + (abs(amp) * math.pi / (2.0 * ramp) if ramp > 0.0 else 0.0)
+        if bound > 10.0:
+            raise ConfigError(path, pt.key("amplitude_m"), amp, f"a peak speed 2 pi amplitude / period (plus the "
+                              f"ramp-in's pi amplitude / (2 ramp_in_s)) at most 10 m/s (this one is {bound:.4g} m/s)")
+        return PathConfig(shape, bound, 0.0, start, amplitude_m=amp, period_s=period, cycles=cycles, ramp_in_s=ramp)
     times = _number_list(path, pt, "times_s", 0.0, 1.0e6)
     points = _number_list(path, pt, "points_m", -10.0, 10.0)
     if len(times) != len(points) or len(times) < 2:

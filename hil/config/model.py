@@ -20,7 +20,7 @@ from hil.config.bench import BenchConfig
 FORCE_INTERFACES = ("force.x", "force.y", "force.z")
 #: command interface -> what the controller must command
 COMMAND_KINDS = {"position": "position", "voltage": "position", "torque": "force"}
-PATH_SHAPES = ("line", "sine", "points")
+PATH_SHAPES = ("line", "sine", "points", "sum")
 
 
 @dataclass(frozen=True)
@@ -91,11 +91,17 @@ class PathConfig:
       speed), else it starts and stops at once.
     * ``sine``: ``amplitude_m * sin(2 pi tau / period_s)`` for ``cycles`` periods, then at rest
       at 0 (a whole number of half periods ends where it began, so ``cycles`` is a multiple of
-      0.5); ``speed_m_per_s`` is its peak speed, ``2 pi amplitude / period``.
+      0.5); ``speed_m_per_s`` is its peak speed, ``2 pi amplitude / period``. With ``ramp_in_s`` > 0
+      the amplitude rises as ``(1 - cos(pi tau / ramp_in_s)) / 2`` over that time (a gentle start:
+      the velocity starts at 0 and the acceleration has no step), then stays whole.
     * ``points``: straight segments through ``points_m`` (displacements) at ``times_s`` (counted
       from ``start_s``, the first 0 with displacement 0: a path starts where the axis stands);
       ``speed_m_per_s`` is its fastest segment's speed. Two axes given the same ``times_s``
       move together: a planar contour (seed 001's strokes) is one ``points`` path per axis.
+    * ``sum``: the displacements of ``parts`` (paths of the other shapes, each with its own
+      ``start_s``, counted from this path's) added (issue 19: a sine plus a drift without a
+      many-point ``points`` path); ``speed_m_per_s`` is the sum of the parts' (a bound on the
+      peak), it ends when its last part does.
     """
 
     shape: str
@@ -108,6 +114,8 @@ class PathConfig:
     cycles: float = 0.0
     times_s: tuple[float, ...] = ()
     points_m: tuple[float, ...] = ()
+    ramp_in_s: float = 0.0
+    parts: tuple[PathConfig, ...] = ()
 
     def _profile(self) -> tuple[float, float, float]:
         """(peak speed m/s, time to reach it s, time at it s) of a line."""
@@ -123,6 +131,8 @@ class PathConfig:
 
     @property
     def end_s(self) -> float:
+        if self.shape == "sum":
+            return self.start_s + max(p.end_s for p in self.parts)
         if self.shape == "sine":
             return self.start_s + self.cycles * self.period_s
         if self.shape == "points":
@@ -135,10 +145,15 @@ class PathConfig:
         tau = t_s - self.start_s
         if tau <= 0.0:
             return 0.0
+        if self.shape == "sum":
+            return sum(p.offset_m(tau) for p in self.parts)
         if self.shape == "sine":
             if tau >= self.cycles * self.period_s:
                 return 0.0
-            return self.amplitude_m * math.sin(2.0 * math.pi * tau / self.period_s)
+            y = self.amplitude_m * math.sin(2.0 * math.pi * tau / self.period_s)
+            if tau < self.ramp_in_s:
+                y *= 0.5 * (1.0 - math.cos(math.pi * tau / self.ramp_in_s))
+            return y
         if self.shape == "points":
             ts, ps = self.times_s, self.points_m
             if tau >= ts[-1]:

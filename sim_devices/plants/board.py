@@ -25,6 +25,12 @@ Decisions taken here:
 * Integration: ``PositionAxis`` is exact for a piecewise-constant setpoint; ``substep_s`` only
   places where a delayed setpoint takes effect (the rig's world passes one device step when the
   delay is a whole number of them, ``sim_devices.worlds.base.axis_substep_s``).
+* Height steps (issue 19: a sheet's edge, a ruler, a seam in the board) are straight edges in the
+  board's plane: ``height_m`` is added toward the pen (``x`` falls by it) on the far side of the
+  line ``u cos d + v sin d = at_m``, reached linearly over ``width_m`` (a bevelled edge; 0: a
+  sharp one, whose slope the contact damper does not see). Assumed forms; the paper names no
+  edge. A step at the start point would move ``start_gap_m``, so it is counted from there as
+  the waves are: a step the start point is already past is not "felt" at the start.
 
 numpy/stdlib only; never imports ``controllers``.
 """
@@ -47,16 +53,19 @@ class BoardSurface:
     """
 
     def __init__(self, x0_m: float, tilt_u_rad: float, tilt_v_rad: float,
-                 waves: tuple[tuple[float, float, float, float], ...]) -> None:
+                 waves: tuple[tuple[float, float, float, float], ...],
+                 steps: tuple[tuple[float, float, float, float], ...] = ()) -> None:
         """Args:
             x0_m: the height at ``(0, 0)``, m.
             tilt_u_rad: slope angle along ``u`` (positive: the board falls away along ``+u``), rad,
                 in (-pi/2, pi/2).
             tilt_v_rad: slope angle along ``v``, rad, in (-pi/2, pi/2).
             waves: ``(amplitude m, wavelength m, direction rad, phase rad)`` of each sinusoid.
+            steps: ``(at m, height m, direction rad, width m)`` of each height step (module
+                docstring): ``height`` toward the pen beyond the edge ``u cos d + v sin d = at``.
 
         Raises:
-            ValueError: a tilt is not in (-pi/2, pi/2).
+            ValueError: a tilt is not in (-pi/2, pi/2), or a step's width is negative.
         """
         for name, tilt in (("tilt_u_rad", tilt_u_rad), ("tilt_v_rad", tilt_v_rad)):
             check_number(name, tilt, -math.pi / 2, math.pi / 2, lo_open=True, hi_open=True)
@@ -68,12 +77,26 @@ class BoardSurface:
             (a, 2.0 * math.pi / lam * math.cos(d), 2.0 * math.pi / lam * math.sin(d), ph, a * math.sin(ph))
             for a, lam, d, ph in waves
         )
+        for i, st in enumerate(steps):
+            check_number(f"steps.{i}.width_m", st[3], 0.0, math.inf)
+        # (at, height, cos d, sin d, width, the start point's value)
+        self._steps = tuple((at, h, math.cos(d), math.sin(d), w, self._edge(0.0, at, h, w))
+                            for at, h, d, w in steps)
+
+    @staticmethod
+    def _edge(c_m: float, at_m: float, height_m: float, width_m: float) -> float:
+        """A step's rise toward the pen at coordinate ``c_m`` across its edge, m (>= 0 for height >= 0)."""
+        if width_m > 0.0:
+            return height_m * min(1.0, max(0.0, (c_m - at_m) / width_m))
+        return height_m if c_m >= at_m else 0.0
 
     def x_m(self, u_m: float, v_m: float) -> float:
         """The board's height under ``(u_m, v_m)``, m."""
         x = self.x0_m + self.slope_u * u_m + self.slope_v * v_m
         for a, ku, kv, ph, a0 in self._waves:
             x += a * math.sin(ku * u_m + kv * v_m + ph) - a0
+        for at, h, cd, sd, w, h0 in self._steps:
+            x -= self._edge(u_m * cd + v_m * sd, at, h, w) - h0
         return x
 
     def gradient(self, u_m: float, v_m: float) -> tuple[float, float]:
@@ -83,6 +106,10 @@ class BoardSurface:
             c = a * math.cos(ku * u_m + kv * v_m + ph)
             gu += c * ku
             gv += c * kv
+        for at, h, cd, sd, w, _h0 in self._steps:
+            if w > 0.0 and 0.0 <= u_m * cd + v_m * sd - at < w:
+                gu -= h / w * cd
+                gv -= h / w * sd
         return gu, gv
 
 

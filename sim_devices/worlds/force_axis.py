@@ -7,7 +7,9 @@ delay_s }``) against a surface fed under the tool by the scenario (``feed_m_per_
 
 Keys: ``seed``, ``start_gap_m``, ``surface``, ``stiffness_N_per_m``, ``damping_Ns_per_m``,
 ``feed_m_per_s``, ``feed_start_s``, ``traverse_m``, ``noise_std_N``, ``ft_offset_N``, ``axis``,
-``faults``, ``stiffness_profile`` (the contact stiffness along the traverse relative to
+``faults``, ``sensor_bias`` (``{ at_s, step_N[, ramp_s] }``: a step in the sensor's offset at
+world time ``at_s``, N along the axis; read for every plant, ``sim_devices.worlds.registry``),
+``stiffness_profile`` (the contact stiffness along the traverse relative to
 ``stiffness_N_per_m``: ``{ shape = "sine", amplitude, wavelength_m[, phase_rad] }``, the same keys
 under ``shape = "compliance_sine"`` for a sine in ``1 / k_e``, or
 ``{ shape = "knots", s_m = [...], factor = [...] }``,
@@ -31,7 +33,7 @@ from sim_devices.plants.physics import Environment, ForceAxisPlant, PositionAxis
 from sim_devices.plants.surfaces import HeldStiffness, stiffness_profile_from_config, surface_from_config
 from sim_devices.worlds.base import PHYSICS_SUBSTEP_S, WorldBase
 from sim_devices.worlds.parts import (Binding, axis_table, check_drive_kind, check_no_extras, check_twins_and_sensor,
-                                      number, surface_table)
+                                      make_bias, number, surface_table)
 
 
 @dataclass(frozen=True)
@@ -53,6 +55,8 @@ class Scenario:
     axis_delay_s: float = 0.002
     #: the contact stiffness along the traverse (a validated table), None for uniform
     stiffness_profile: Mapping[str, Any] | None = None
+    #: a sensor bias appearing after the tare (``sim_devices.worlds.parts.sensor_bias_table``), None for none
+    sensor_bias: Mapping[str, float] | None = None
     #: every fault to fire, from the ``faults`` table and ``hil run --fault``
     injections: tuple[FaultSpec, ...] = ()
     plant: str = "force_axis"
@@ -91,7 +95,7 @@ def check(d: dict[str, Any], kw: dict[str, Any], injections: tuple[FaultSpec, ..
             kw[f"axis_{k}"] = v
     for k, v in d.items():
         if k not in LIMITS:
-            raise ValueError(f"{k} = {v!r}: expected one of plant, seed, surface, axis, stiffness_profile, faults, "
+            raise ValueError(f"{k} = {v!r}: expected one of plant, seed, surface, axis, stiffness_profile, faults, sensor_bias, "
                              f"{', '.join(LIMITS)} (unknown key for plant 'force_axis')")
         kw[k] = number(k, v, *LIMITS[k])
     if binding is not None:
@@ -133,6 +137,7 @@ class ForceAxisWorld(WorldBase):
         self._make_twins(self._sensor_offset(sc.ft_offset_N))
         self.slave = self.twins[self.binding.drive].twin
         self.slave.position_actual_m = 0.0
+        self._bias = make_bias(sc.sensor_bias)
 
     @property
     def f_true_N(self) -> float:
@@ -145,7 +150,8 @@ class ForceAxisWorld(WorldBase):
         demand = self.slave.position_demand_m
         self.axis.set_target(self.plant.x_m if demand is None else demand)
         self.faults.step(tk, self.twins)
-        self._sense(tk, self.plant.f_N)
+        f = self.plant.f_N
+        self._sense(tk, f if self._bias is None else f + self._bias.offset_N(tk))
         self.t_s = tk
 
 

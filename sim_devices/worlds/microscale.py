@@ -33,7 +33,18 @@ their sources; this table only names them):
   force sensor's first-order low-pass; absent: none, the paper names no filter);
 * the stage: ``stage_bandwidth_hz``, ``stage_damping_ratio``, ``stage_max_speed_m_per_s`` (1 mm/s),
   ``stage_travel_m`` (200 µm, Sec. V), ``stage_start_m``, ``position_noise_m``;
-* ``faults``, as every plant.
+* ``surface_motion = { drift_m_per_s, amplitude_m, frequency_hz, phase_rad, start_s }`` (each
+  optional): the structure's position moving with world time (a thermal drift of the stage's
+  base, a vibration), ``sim_devices.plants.time_effects.SurfaceMotion``; absent, it stands still;
+* ``faults`` and ``sensor_bias`` (a step in the probe's offset after the tare), as every plant.
+
+Decisions taken here (the moving surface, issue 19):
+
+* The motion moves the plant's ``true_surface_m`` before each world step, so a step sees the
+  surface where it is at the step's start (100 µs: a 1 µm/s drift moves it 0.1 nm a step).
+* The contact damper keeps the plant's law ``d_e * v_tip`` (not the velocity relative to the
+  moving surface): ``sim_devices.plants.piezo`` is not this module's, and with the rig's damping
+  the difference is ``d_e * v_surface``, below the probe's resolution for drifts of µm/s.
 
 Devices (the binding): the force sensor is a ``daqmx`` device (the probe's analog output on one
 of its inputs); the force axis commands either that ``daqmx`` device (its analog output drives the
@@ -51,9 +62,10 @@ from typing import Any
 import sim_devices.plants.piezo as pp
 from sim_devices.faults import FaultSpec, check_devices
 from sim_devices.plants.piezo import PiezoProbePlant
+from sim_devices.plants.time_effects import SurfaceMotion
 from sim_devices.twins.base import TWIN_KINDS
 from sim_devices.worlds.base import WorldBase
-from sim_devices.worlds.parts import Binding, number
+from sim_devices.worlds.parts import Binding, make_bias, number, surface_motion_table
 
 
 @dataclass(frozen=True)
@@ -80,6 +92,10 @@ class MicroScenario:
     stage_start_m: float = 0.0
     position_noise_m: float = pp.POSITION_NOISE_M
     force_lowpass_hz: float | None = None
+    #: the structure's motion (``sim_devices.worlds.parts.surface_motion_table``), None for none
+    surface_motion: Mapping[str, float] | None = None
+    #: a sensor bias appearing after the tare (``sim_devices.worlds.parts.sensor_bias_table``), None for none
+    sensor_bias: Mapping[str, float] | None = None
     injections: tuple[FaultSpec, ...] = ()
     plant: str = "microscale"
     binding: Any = None
@@ -128,10 +144,13 @@ def check_micro(d: Mapping[str, Any], kw: dict[str, Any]) -> dict[str, Any]:
             if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 1000:
                 raise ValueError(f"substeps = {v!r}: expected an integer in [1, 1000]")
             kw[k] = v
+        elif k == "surface_motion":
+            kw[k] = surface_motion_table(v)
         elif k in LIMITS:
             kw[k] = number(k, v, *LIMITS[k])
         else:
-            raise ValueError(f"{k} = {v!r}: expected one of plant, seed, faults, substeps, {', '.join(LIMITS)} "
+            raise ValueError(f"{k} = {v!r}: expected one of plant, seed, faults, sensor_bias, substeps, surface_motion, "
+                             f"{', '.join(LIMITS)} "
                              f"(unknown key for plant 'microscale')")
     sc = MicroScenario(**kw)
     if sc.stage_start_m > sc.stage_travel_m:
@@ -187,6 +206,8 @@ class MicroWorld(WorldBase):
         self.amp_name = next((n for n, k in kinds.items() if k == "piezojena"), None)
         self.mod_wired = kinds[b.drive] == "daqmx"
         self._make_twins((0.0,) * 6)
+        self._bias = make_bias(sc.sensor_bias)
+        self._motion = None if sc.surface_motion is None else SurfaceMotion(**sc.surface_motion)
         daq_settings = b.devices[self.daq_name][1]
         self._s = daq_settings
         self.board = self.twins[self.daq_name].twin.board
@@ -207,21 +228,25 @@ class MicroWorld(WorldBase):
             return float(self.amp.target_m)
         return mod_V * self.scenario.stage_travel_m / MOD_FULL_SCALE_V
 
-    def _publish_samples(self) -> None:
-        """Sample the position monitor and the probe onto the DAQ's inputs."""
+    def _publish_samples(self, t_s: float = 0.0) -> None:
+        """Sample the position monitor and the probe onto the DAQ's inputs at world time ``t_s``."""
         s = self._s
         x_m, f_N = self.plant.measure()
         self.board.set_ai(s.ai_position_channel, (x_m - s.ai_position_offset_m) / s.ai_position_m_per_V)
         f_N += self.scenario.probe_offset_N
+        if self._bias is not None:
+            f_N += self._bias.offset_N(t_s)
         self.board.set_ai(s.ai_force_channel, (f_N - s.ai_force_offset_N) / s.ai_force_N_per_V)
 
     def _step(self, tk: float) -> None:
         self.faults.step(tk, self.twins)
+        if self._motion is not None:
+            self.plant.true_surface_m = self.scenario.surface_m + self._motion.x_m(tk - self.step_s)
         self.plant.step(self._target_m())
         if self.amp is not None:
             self.amp.position_m = self.plant.true_stage_m
             self.amp.advance_to(tk)
-        self._publish_samples()
+        self._publish_samples(tk)
         self.board.tick()
         self.t_s = tk
 

@@ -67,7 +67,7 @@ from sim_devices.faults import FaultSpec, check_devices
 from sim_devices.plants.physics import PositionAxis
 from sim_devices.plants.target import MovingTargetPlant
 from sim_devices.worlds.base import WorldBase, axis_substep_s
-from sim_devices.worlds.parts import Binding, axis_table, check_twins_and_sensor, number
+from sim_devices.worlds.parts import Binding, axis_table, check_twins_and_sensor, make_bias, number
 
 #: key -> (lo, hi) of every number of the table
 LIMITS: dict[str, tuple[float, float]] = {
@@ -99,6 +99,8 @@ class TargetScenario:
     target_bandwidth_hz: float = 30.0
     target_damping_ratio: float = 0.9
     target_delay_s: float = 0.002
+    #: a sensor bias appearing after the tare (``sim_devices.worlds.parts.sensor_bias_table``), None for none
+    sensor_bias: Mapping[str, float] | None = None
     #: every fault to fire, from the ``faults`` table and ``hil run --fault``
     injections: tuple[FaultSpec, ...] = ()
     plant: str = "moving_target"
@@ -125,7 +127,7 @@ def check_target(d: Mapping[str, Any], kw: dict[str, Any]) -> dict[str, Any]:
         elif k in LIMITS:
             kw[k] = number(k, v, *LIMITS[k])
         else:
-            raise ValueError(f"{k} = {v!r}: expected one of plant, seed, faults, {', '.join(AXIS_TABLES)}, "
+            raise ValueError(f"{k} = {v!r}: expected one of plant, seed, faults, sensor_bias, {', '.join(AXIS_TABLES)}, "
                              f"{', '.join(LIMITS)} (unknown key for plant 'moving_target')")
     return kw
 
@@ -180,6 +182,7 @@ class TargetWorld(WorldBase):
         self.target_slave = self.twins[b.feed].twin
         self.slave.position_actual_m = axis.x_m
         self.target_slave.position_actual_m = target_axis.x_m
+        self._bias = make_bias(sc.sensor_bias)
 
     @property
     def f_true_N(self) -> float:
@@ -193,7 +196,7 @@ class TargetWorld(WorldBase):
         self._csp_sync(p.axis, self.slave, tk)
         self._csp_sync(p.target_axis, self.target_slave, tk)
         self.faults.step(tk, self.twins)
-        self._sense(tk, p.f_N)
+        self._sense(tk, p.f_N if self._bias is None else p.f_N + self._bias.offset_N(tk))
         self.t_s = tk
 
     def state(self) -> dict[str, Any]:

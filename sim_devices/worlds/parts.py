@@ -8,6 +8,10 @@ Decisions taken here:
 
 * The ``faults`` table's ``ft_silent_at_s`` / ``axis_fault_at_s`` name the devices ``ft`` and
   ``axis`` (the default rig's names); ``inject`` takes any device of the rig.
+* ``sensor_bias`` (every plant) and ``surface_motion`` (the plants whose surface is one number
+  along the axis) are tables of ``sim_devices.plants.time_effects``'s keywords, checked by
+  building the effect once, so a table and the effect cannot disagree on a range; absent, the
+  world adds nothing (not a zero), so existing runs stay bit-for-bit the same.
 """
 from __future__ import annotations
 
@@ -18,6 +22,7 @@ from typing import Any
 
 from sim_devices.faults import FaultSpec, check_devices, make_fault, parse_fault
 from sim_devices.plants.surfaces import surface_from_config
+from sim_devices.plants.time_effects import BiasStep, SurfaceMotion
 
 #: the keys of an inner position loop's table (``axis``, ``target_axis``) and their ranges
 AXIS_LIMITS: dict[str, tuple[float, float]] = {
@@ -148,3 +153,48 @@ def check_no_extras(plant: str, b: Binding, kinds: Mapping[str, str], injections
         raise ValueError(f"plant = {plant!r}: expected no device besides the sensor, the force drive and the feed "
                          f"(device {name} has no part in this plant)")
     check_devices(injections, kinds)
+
+
+#: the keys of a ``sensor_bias`` and a ``surface_motion`` table (``sim_devices.plants.time_effects``)
+SENSOR_BIAS_KEYS = ("at_s", "step_N", "ramp_s")
+SURFACE_MOTION_KEYS = ("drift_m_per_s", "amplitude_m", "frequency_hz", "phase_rad", "start_s")
+
+
+def _effect_table(key: str, v: Any, keys: tuple[str, ...], cls: Any) -> dict[str, float]:
+    if not isinstance(v, Mapping):
+        raise ValueError(f"{key} = {v!r}: expected a table with {', '.join(keys)}")
+    for k, x in v.items():
+        if k not in keys:
+            raise ValueError(f"{key}.{k} = {x!r}: expected one of {', '.join(keys)} (unknown key)")
+    try:
+        cls(**v)
+    except TypeError:  # a required keyword missing
+        missing = [k for k in keys if k not in v][0]
+        raise ValueError(f"{key}.{missing} = (missing): expected it in the {key} table") from None
+    except ValueError as err:
+        raise ValueError(f"{key}.{err}") from None
+    return {k: float(x) for k, x in v.items()}
+
+
+def sensor_bias_table(v: Any) -> dict[str, float]:
+    """A checked ``sensor_bias = { at_s, step_N[, ramp_s] }`` table (``BiasStep``'s keywords).
+
+    Raises:
+        ValueError: ``sensor_bias.<key> = <value>: expected ...``.
+    """
+    return _effect_table("sensor_bias", v, SENSOR_BIAS_KEYS, BiasStep)
+
+
+def surface_motion_table(v: Any) -> dict[str, float]:
+    """A checked ``surface_motion = { drift_m_per_s, amplitude_m, frequency_hz, phase_rad, start_s }``
+    table (``SurfaceMotion``'s keywords, each optional).
+
+    Raises:
+        ValueError: ``surface_motion.<key> = <value>: expected ...``.
+    """
+    return _effect_table("surface_motion", v, SURFACE_MOTION_KEYS, SurfaceMotion)
+
+
+def make_bias(spec: Mapping[str, float] | None) -> BiasStep | None:
+    """The bias of a checked ``sensor_bias`` table, or None without one."""
+    return None if spec is None else BiasStep(**spec)

@@ -32,6 +32,9 @@ Decisions taken here:
   sensor kind, so a JR3 and a KWR75 on the same scenario see the same noise.
 * ``faults`` are read before the plant's own keys for every plant: the schedule's devices are
   checked against the binding by the plant, which knows its devices.
+* ``sensor_bias = { at_s, step_N[, ramp_s] }`` (issue 19: a bias appearing after the tare) is read
+  here for every plant too, as ``faults`` are: each world adds it to the force it hands its
+  sensor, whatever the sensor's kind, so every plant's scenario carries it as ``sensor_bias``.
 """
 from __future__ import annotations
 
@@ -41,7 +44,7 @@ from types import ModuleType
 from typing import TYPE_CHECKING, Any
 
 from sim_devices.faults import FaultSpec
-from sim_devices.worlds.parts import Binding, faults_table
+from sim_devices.worlds.parts import Binding, faults_table, sensor_bias_table
 
 if TYPE_CHECKING:
     from sim_devices.worlds.base import WorldBase
@@ -87,6 +90,8 @@ def check_scenario(d: Mapping[str, Any], seed: int | None = None, faults: tuple[
         kw["seed"] = seed
     if "faults" in d:
         injections.extend(faults_table(d.pop("faults")))
+    if "sensor_bias" in d:
+        kw["sensor_bias"] = sensor_bias_table(d.pop("sensor_bias"))
     return module.check(d, kw, tuple(injections), binding)
 
 

@@ -36,7 +36,10 @@ text gives no figure of the set-up, so every one is assumed):
   ``tan(tilt)`` m along ``+x`` per m of travel, positive = falling away from the tool) and
   ``waves``, a list of ``{ amplitude_m, wavelength_m, direction_rad, phase_rad }`` sinusoids (the
   board's warp, the paper's thickness), each ``a sin(k (u cos d + v sin d) + phase)``, counted
-  from its value at the start point so ``start_gap_m`` is exact there;
+  from its value at the start point so ``start_gap_m`` is exact there; ``steps``, a list of
+  ``{ at_m, height_m, direction_rad, width_m }`` height steps (issue 19: a sheet's edge, a seam),
+  each raising the board ``height_m`` toward the pen beyond the edge ``u cos d + v sin d = at_m``
+  over ``width_m`` (``sim_devices.plants.board.BoardSurface``; none by default);
 * the contact: ``stiffness_N_per_m``, ``damping_Ns_per_m`` (spring-damper, compressive only,
   ``sim_devices.plants.physics.Environment``'s law);
 * the sensor: ``tool_mass_kg`` and ``axis_tilt_rad`` (the angle between ``+x`` and the downward
@@ -74,12 +77,14 @@ from sim_devices.faults import FaultSpec, check_devices
 from sim_devices.plants.board import BoardSurface, WritingBoardPlant
 from sim_devices.plants.physics import PositionAxis
 from sim_devices.worlds.base import WorldBase, axis_substep_s
-from sim_devices.worlds.parts import Binding, axis_table, check_twins_and_sensor, number
+from sim_devices.worlds.parts import Binding, axis_table, check_twins_and_sensor, make_bias, number
 
 #: largest board tilt about either in-plane axis, rad (20 degrees: see the module docstring)
 MAX_TILT_RAD = 0.35
 #: most unevenness sinusoids in ``waves``
 MAX_WAVES = 16
+#: most height steps in ``steps``
+MAX_STEPS = 16
 
 # -- seed 001's board as the rig assumes it (deploy/rigs/seed001.toml repeats each with its reason) --
 #: the pen starts 1 mm above the board at the first stroke's start, m
@@ -114,6 +119,8 @@ class BoardScenario:
     tilt_u_rad: float = TILT_U_RAD
     tilt_v_rad: float = TILT_V_RAD
     waves: tuple[tuple[float, float, float, float], ...] = WAVES
+    #: height steps ``(at_m, height_m, direction_rad, width_m)``; none on the paper's board
+    steps: tuple[tuple[float, float, float, float], ...] = ()
     stiffness_N_per_m: float = STIFFNESS_N_PER_M
     damping_Ns_per_m: float = DAMPING_NS_PER_M
     tool_mass_kg: float = TOOL_MASS_KG
@@ -123,6 +130,8 @@ class BoardScenario:
     axis_bandwidth_hz: float = 30.0
     axis_damping_ratio: float = 0.9
     axis_delay_s: float = 0.002
+    #: a sensor bias appearing after the tare (``sim_devices.worlds.parts.sensor_bias_table``), None for none
+    sensor_bias: Mapping[str, float] | None = None
     injections: tuple[FaultSpec, ...] = ()
     plant: str = "writing_board"
     binding: Any = None
@@ -147,6 +156,37 @@ WAVE_KEYS: dict[str, tuple[float, float, float | None]] = {
     "direction_rad": (-2.0 * math.pi, 2.0 * math.pi, 0.0),
     "phase_rad": (-2.0 * math.pi, 2.0 * math.pi, 0.0),
 }
+
+
+#: ``steps`` entry key -> (lo, hi, default or None when required)
+STEP_KEYS: dict[str, tuple[float, float, float | None]] = {
+    "at_m": (-10.0, 10.0, None),
+    "height_m": (-0.01, 0.01, None),
+    "direction_rad": (-2.0 * math.pi, 2.0 * math.pi, 0.0),
+    "width_m": (0.0, 0.1, 0.0),
+}
+
+
+def _entries(key: str, raw: Any, keys: Mapping[str, tuple[float, float, float | None]],
+             most: int) -> tuple[tuple[float, ...], ...]:
+    """A list of tables of ``keys`` (``steps``), each as a tuple in ``keys``' order."""
+    form = "{ " + ", ".join(keys) + " }"
+    if not isinstance(raw, list) or len(raw) > most:
+        raise ValueError(f"{key} = {raw!r}: expected a list of {form} tables, at most {most}")
+    out = []
+    for i, w in enumerate(raw):
+        if not isinstance(w, Mapping):
+            raise ValueError(f"{key}.{i} = {w!r}: expected a table {form}")
+        for k in w:
+            if k not in keys:
+                raise ValueError(f"{key}.{i}.{k} = {w[k]!r}: expected one of {', '.join(keys)} (unknown key)")
+        vals = []
+        for k, (lo, hi, default) in keys.items():
+            if k not in w and default is None:
+                raise ValueError(f"{key}.{i}.{k} = None: expected a number in [{lo:g}, {hi:g}] (required)")
+            vals.append(number(f"{key}.{i}.{k}", w.get(k, default), lo, hi))
+        out.append(tuple(vals))
+    return tuple(out)
 
 
 def _waves(raw: Any) -> tuple[tuple[float, float, float, float], ...]:
@@ -175,13 +215,15 @@ def check_board(d: Mapping[str, Any], kw: dict[str, Any]) -> dict[str, Any]:
     for k, v in d.items():
         if k == "waves":
             kw["waves"] = _waves(v)
+        elif k == "steps":
+            kw["steps"] = _entries("steps", v, STEP_KEYS, MAX_STEPS)
         elif k == "axis":
             for ak, av in axis_table("axis", v).items():
                 kw[f"axis_{ak}"] = av
         elif k in LIMITS:
             kw[k] = number(k, v, *LIMITS[k])
         else:
-            raise ValueError(f"{k} = {v!r}: expected one of plant, seed, faults, waves, axis, {', '.join(LIMITS)} "
+            raise ValueError(f"{k} = {v!r}: expected one of plant, seed, faults, sensor_bias, waves, steps, axis, {', '.join(LIMITS)} "
                              f"(unknown key for plant 'writing_board')")
     return kw
 
@@ -232,13 +274,14 @@ class BoardWorld(WorldBase):
                                         delay_s=sc.axis_delay_s, x0_m=0.0)
                      for name in (b.drive, self.u_name, self.v_name)}
         x_axis = self.axes[b.drive]
-        board = BoardSurface(x_axis.x_m + sc.start_gap_m, sc.tilt_u_rad, sc.tilt_v_rad, sc.waves)
+        board = BoardSurface(x_axis.x_m + sc.start_gap_m, sc.tilt_u_rad, sc.tilt_v_rad, sc.waves, sc.steps)
         self.plant = WritingBoardPlant(x_axis, self.axes[self.u_name], self.axes[self.v_name], board,
                                        stiffness_N_per_m=sc.stiffness_N_per_m, damping_Ns_per_m=sc.damping_Ns_per_m,
                                        tool_mass_kg=sc.tool_mass_kg, axis_tilt_rad=sc.axis_tilt_rad,
                                        substep_s=axis_substep_s(sc.axis_delay_s))
         self._make_twins(self._sensor_offset(sc.ft_offset_N))
         self.slaves = {name: self.twins[name].twin for name in self.axes}
+        self._bias = make_bias(sc.sensor_bias)
         for name, axis in self.axes.items():
             self.slaves[name].position_actual_m = axis.x_m
 
@@ -253,7 +296,8 @@ class BoardWorld(WorldBase):
         for name, axis in self.axes.items():
             self._csp_sync(axis, self.slaves[name], tk)
         self.faults.step(tk, self.twins)
-        self._sense(tk, self.plant.reading_N)
+        r = self.plant.reading_N
+        self._sense(tk, r if self._bias is None else r + self._bias.offset_N(tk))
         self.t_s = tk
 
     def state(self) -> dict[str, Any]:

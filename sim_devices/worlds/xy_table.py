@@ -56,8 +56,8 @@ from sim_devices.faults import FaultSpec
 from sim_devices.plants.surfaces import surface_from_config
 from sim_devices.twins.base import check_twin_params
 from sim_devices.worlds.base import WorldBase
-from sim_devices.worlds.parts import (Binding, check_drive_kind, check_no_extras, check_twins_and_sensor, number,
-                                      surface_table)
+from sim_devices.worlds.parts import (Binding, check_drive_kind, check_no_extras, check_twins_and_sensor, make_bias,
+                                      number, surface_table)
 
 #: the coupling step must resolve the contact's natural period this well
 MAX_STEP_OMEGA = 0.5
@@ -83,6 +83,8 @@ class XyScenario:
     backlash_m: float | None = None
     belt_stiffness_N_per_m: float = 2.0e5
     belt_damping_Ns_per_m: float = 300.0
+    #: a sensor bias appearing after the tare (``sim_devices.worlds.parts.sensor_bias_table``), None for none
+    sensor_bias: Mapping[str, float] | None = None
     injections: tuple[FaultSpec, ...] = ()
     plant: str = "xy_table"
     binding: Binding | None = None
@@ -125,7 +127,7 @@ def check(d: dict[str, Any], kw: dict[str, Any], injections: tuple[FaultSpec, ..
     kw["twins"] = {k: dict(v) if isinstance(v, Mapping) else v for k, v in tw.items()}
     for k, v in d.items():
         if k not in LIMITS:
-            raise ValueError(f"{k} = {v!r}: expected one of plant, seed, surface, twins, faults, {', '.join(LIMITS)} "
+            raise ValueError(f"{k} = {v!r}: expected one of plant, seed, surface, twins, faults, sensor_bias, {', '.join(LIMITS)} "
                              f"(unknown key for plant 'xy_table')")
         kw[k] = number(k, v, *LIMITS[k])
     if kw.get("torque_ripple_fraction", 0.0) > 0.0 and kw.get("ripple_cycles_per_rev", 0.0) <= 0.0:
@@ -196,6 +198,7 @@ class XyTableWorld(WorldBase):
         self._y0 = self.y.position_m
         self._s0 = self.surface.x_m(self._y0)
         self._f = 0.0
+        self._bias = make_bias(sc.sensor_bias)
         self._apply_axis_effects()
 
     def _apply_axis_effects(self) -> None:
@@ -236,7 +239,7 @@ class XyTableWorld(WorldBase):
         self.x.advance_to(tk, -f)
         self.y.advance_to(tk, 0.0)
         self._f = self._contact()
-        self._sense(tk, self._f)
+        self._sense(tk, self._f if self._bias is None else self._f + self._bias.offset_N(tk))
         self.t_s = tk
 
     def state(self) -> dict[str, Any]:
