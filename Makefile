@@ -33,7 +33,8 @@ perf: $(VENV)/.stamp-base
 	$(VENV)/bin/hil perf loop --rates 500,1000 --seconds 10
 
 bench: $(VENV)/.stamp-plot
-	$(VENV)/bin/hil bench --out bench --json bench/rows.json
+	@# exit 5: every run ran and some ended in a fault (seed 000's network on steel does): a finding, not a failure
+	$(VENV)/bin/hil bench --out bench --json bench/rows.json; s=$$?; [ $$s -eq 0 ] || [ $$s -eq 5 ]
 
 clean:
 	rm -rf $(VENV) runs bench .pytest_cache

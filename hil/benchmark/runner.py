@@ -26,10 +26,10 @@ Decisions taken here:
   shows each figure's median with its [min, max], and a method beats its baseline only when its
   worst seed beats the baseline's best (``hil.benchmark.spread``), so a win smaller than the
   spread is not called a win. ``--json`` keeps one row per run, with its ``seed``.
-* The exit status is 0 when every run ran (whatever its figures) and at least one ended without
-  a fault, 3 when every run ended in a fault (bench.md is still written, every row marked: a
-  bench whose every row is a fault measured no controller, and a script must not take it for
-  one that did), 2 for a config error or a
+* ``--twins fast``: every row on fast twins, none compared with its paper (``hil.benchmark.fast_rows``).
+* The exit status is 0 when every run ran to its end without a fault, 5 when some ended in a
+  fault and 3 when every one did (bench.md is still written, those rows marked; a bench whose
+  every row is a fault measured no controller: ``hil.benchmark.outcome``), 2 for a config error or a
   ``DIR`` another bench is using (an exclusive ``flock`` on ``DIR/.bench.lock``: two benches into
   one ``DIR`` would delete each other's recordings), 1 when a run could not be made (an error
   inside a worker, a worker killed, a recording that ends before its run did: a full disk), named.
@@ -60,10 +60,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from hil.benchmark.outcome import EXIT_STATUSES, exit_status
 from hil.benchmark.ray_pool import AUTO, ray_missing, run_on_ray
 from hil.config.bench import BenchConfig, BenchScenario
 from hil.config.load import config_from_text, load_config
+from hil.benchmark.fast_rows import fast_notes, mark_report, unpaper_fast_row
 from hil.errors import ConfigError
+from hil.runtime.fast_devices import check_twins
 from hil.tools.progress import Progress
 from hil.wire.ring import SHM_PREFIX_ENV
 
@@ -84,6 +87,7 @@ class Job:
     settle_s: float
     transient_s: float
     seed: int | None = None  # None: the scenario's own
+    twins: str = "wire"  # or "fast": plain-model twins (hil run --twins), no paper comparison
 
 
 def _slug(text: str) -> str:
@@ -102,12 +106,14 @@ def default_rigs() -> list[str]:
     return out
 
 
-def plan(rig_paths: Sequence[str], controllers: Sequence[str] | None, out_dir: str, seeds: int = 1) -> list[Job]:
-    """The bench's runs, every scenario checked first.
+def plan(rig_paths: Sequence[str], controllers: Sequence[str] | None, out_dir: str, seeds: int = 1,
+         twins: str = "wire") -> list[Job]:
+    """The bench's runs, every scenario checked first (``twins``: ``"wire"`` or ``"fast"``).
 
     Raises:
-        ConfigError: a rig without ``[bench]``, a controller it does not have, or a scenario whose
-            overrides do not make a valid rig (named by the rig file, the scenario and the key).
+        ConfigError: a rig without ``[bench]``, a controller it does not have, a scenario whose
+            overrides do not make a valid rig (named by the rig file, the scenario and the key), or
+            ``twins = "fast"`` for a scenario that cannot run on fast twins (``check_twins``).
     """
     jobs: list[Job] = []
     runs = os.path.join(out_dir, "runs")
@@ -128,7 +134,7 @@ def plan(rig_paths: Sequence[str], controllers: Sequence[str] | None, out_dir: s
                 names.insert(0, must)  # the baselines always run: every row is read against them
         for sc in b.scenarios():
             try:
-                load_config(rp, list(sc.sets))
+                check_twins(load_config(rp, list(sc.sets)), twins, True)
             except ConfigError as err:
                 raise ConfigError(rp, f"bench scenario {sc.name!r}: {err.key}", err.value, err.expected) from None
             base = int(cfg.scenario.get("seed", 1))
@@ -136,7 +142,7 @@ def plan(rig_paths: Sequence[str], controllers: Sequence[str] | None, out_dir: s
                 for k in range(seeds):
                     stem = f"{_slug(cfg.name)}-{_slug(sc.name)}-{_slug(ctrl)}" + (f"-seed{base + k}" if seeds > 1 else "")
                     jobs.append(Job(rp, cfg.name, sc, ctrl, os.path.join(runs, stem + ".mcap"), b.duration_s,
-                                    b.settle_s, b.transient_s, base + k if seeds > 1 else None))
+                                    b.settle_s, b.transient_s, base + k if seeds > 1 else None, twins))
     return jobs
 
 
@@ -154,7 +160,7 @@ def run_job(job: Job, rig_text: str | None = None) -> dict[str, Any]:
     report: dict[str, Any] = {}
     t0 = time.perf_counter()
     status = run(cfg, lockstep=True, duration_s=job.duration_s, record_path=job.record_path, out=io.StringIO(),
-                 report=report, seed=job.seed)
+                 report=report, seed=job.seed, twins=job.twins)
     wall = time.perf_counter() - t0
     rec = read_recording(job.record_path)
     t = rec.columns["t"]
@@ -168,7 +174,7 @@ def run_job(job: Job, rig_text: str | None = None) -> dict[str, Any]:
     return {"rig": job.rig, "scenario": job.scenario.name, "controller": job.controller,
             **fig.as_dict(), "status": status, "fault": report.get("fault"), "ticks": report.get("ticks"),
             "sim_s": sim_s, "wall_s": wall, "recording": job.record_path, "rig_path": job.rig_path,
-            "scenario_index": job.scenario.index, "seed": job.seed}
+            "scenario_index": job.scenario.index, "seed": job.seed, "twins": job.twins}
 
 
 def annotate(rows: list[dict[str, Any]], benches: dict[str, BenchConfig]) -> None:
@@ -185,6 +191,7 @@ def annotate(rows: list[dict[str, Any]], benches: dict[str, BenchConfig]) -> Non
         r["paper"] = {m: v for m in ("max_err_N", "rms_err_N", "overshoot_pct", "settling_s")
                       if (v := b.paper_figure(r["controller"], m, i)) is not None}
         r["paper_max_err_N"] = r["paper"].get("max_err_N")
+        unpaper_fast_row(r)  # a row on fast twins: no paper figure, so no ratio to it (hil.benchmark.fast_rows)
     row_ratios(rows, benches)
 
 
@@ -356,13 +363,16 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
                     help="run each row on N noise seeds; bench.md shows median [min, max] (default 1)")
     ap.add_argument("--stall-timeout", type=float, default=600.0, metavar="S",
                     help="give up when no run has finished for this long (default 600 s)")
+    ap.add_argument("--twins", choices=("wire", "fast"), default="wire",
+                    help="wire (default) or fast twins (plain models, hil run --twins): fast rows are not compared with the papers")
     ap.add_argument("--ray", default=None, metavar="ADDRESS",
                     help=f"run the rows as Ray tasks on this cluster ({AUTO}: a local one for the bench; needs the [ray] extra)")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``hil bench``; returns the exit status."""
-    ap = argparse.ArgumentParser(prog="hil bench", description=DESCRIPTION)
+    ap = argparse.ArgumentParser(prog="hil bench", description=DESCRIPTION, epilog=EXIT_STATUSES,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     add_arguments(ap)
     a = ap.parse_args(argv)
     if a.jobs < 1:
@@ -392,13 +402,15 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def bench(rigs: Sequence[str] | None = None, *, controllers: Sequence[str] | None = None, out: str = "bench",
           jobs: int | None = None, plots: bool = True, stall_timeout_s: float = 600.0,
-          progress: Progress | None = None, seeds: int = 1, ray: str | None = None) -> tuple[list[dict[str, Any]], str, float]:
+          progress: Progress | None = None, seeds: int = 1, ray: str | None = None,
+          twins: str = "wire") -> tuple[list[dict[str, Any]], str, float]:
     """Run a bench into ``out``, its directory locked: (the rows, the path of ``bench.md``, wall time s).
 
     ``rigs`` default every ``deploy/rigs/*.toml`` with a ``[bench]`` table; ``controllers`` their
     ``[controllers.<name>]`` keys (default all; the baseline always runs); ``jobs`` the parallel
     runs (default the machine's cores); ``ray`` a Ray cluster's address, or ``auto`` for a local
-    one, to run the rows on instead of the local pool (``hil.benchmark.ray_pool``).
+    one, to run the rows on instead of the local pool (``hil.benchmark.ray_pool``); ``twins`` the
+    twins every row runs on (``"fast"``: no row is compared with its paper).
 
     Raises:
         ConfigError: no rig with a bench, a bad ``[bench]`` table, or ``out`` in use by another bench.
@@ -416,8 +428,9 @@ def bench(rigs: Sequence[str] | None = None, *, controllers: Sequence[str] | Non
     os.makedirs(os.path.join(out, "runs"), exist_ok=True)
     lock = _lock_dir(out)
     try:
-        planned = plan(rigs, controllers, out, seeds)
+        planned = plan(rigs, controllers, out, seeds, twins)
         benches = {c.name: c.bench for c in (load_config(r) for r in rigs)}
+        benches = fast_notes(benches) if twins == "fast" else benches  # each rig's notes say so
         t0 = time.perf_counter()
         if ray is None:
             rows = run_bench(planned, workers, progress, stall_timeout_s=stall_timeout_s)
@@ -430,6 +443,8 @@ def bench(rigs: Sequence[str] | None = None, *, controllers: Sequence[str] | Non
         shown = spread_rows(rows)  # one row per rig, scenario and controller: medians and spreads over the seeds
         pictures = write_plots(shown, out) if plots else {}
         md = write_report(shown, benches, pictures, out, wall_s=wall, workers=workers)  # type: ignore[arg-type]
+        if twins == "fast":
+            mark_report(md)
     finally:
         os.close(lock)  # the flock goes with it
     return rows, md, wall
@@ -446,14 +461,15 @@ def _bench(a: argparse.Namespace, rigs: list[str], names: list[str] | None) -> i
                   "writable directory)", file=sys.stderr)
             return 2
     try:
-        n_jobs = len(plan(rigs, names, a.out, a.seeds))
+        n_jobs = len(plan(rigs, names, a.out, a.seeds, a.twins))
     except ConfigError as err:
         print(f"hil: config error: {err}", file=sys.stderr)
         return 2
     with Progress("bench", n_jobs) as prog:
         try:
             rows, md, wall = bench(rigs, controllers=names, out=a.out, jobs=a.jobs, plots=not a.no_plots,
-                                   stall_timeout_s=a.stall_timeout, progress=prog, seeds=a.seeds, ray=a.ray)
+                                   stall_timeout_s=a.stall_timeout, progress=prog, seeds=a.seeds, ray=a.ray,
+                                   twins=a.twins)
         except ConfigError as err:
             print(f"hil: config error: {err}", file=sys.stderr)
             return 2
@@ -467,11 +483,7 @@ def _bench(a: argparse.Namespace, rigs: list[str], names: list[str] | None) -> i
         with open(a.json, "w", encoding="utf-8") as fh:
             json.dump(json_rows(rows), fh, indent=1, default=_json_default)
     print(f"hil: bench: {len(rows)} runs in {wall:.1f} s ({f'ray {a.ray}' if a.ray else f'{a.jobs} jobs'}): {md}")
-    faulted = [r for r in rows if r.get("status") != 0 or r.get("fault")]
-    if rows and len(faulted) == len(rows):
-        first = faulted[0]
-        print(f"hil: bench: every one of the {len(rows)} runs ended in a fault (first: {first.get('rig')} "
-              f"{first.get('scenario')} {first.get('controller')}: {first.get('fault') or 'exit ' + str(first.get('status'))}); "
-              "exit 3", file=sys.stderr)
-        return 3
-    return 0
+    status, why = exit_status(rows)
+    if why is not None:
+        print(f"hil: bench: {why}", file=sys.stderr)
+    return status
