@@ -62,7 +62,7 @@ def load_config(path: str | os.PathLike[str], sets: Sequence[str] = ()) -> RigCo
 
 def run(cfg: RigConfig, *, lockstep: bool = False, duration_s: float | None = None,
         record_path: str | os.PathLike[str] | Literal[False] | None = None, seed: int | None = None,
-        telemetry: bool = True, out: TextIO | None = None) -> int:
+        telemetry: bool = True, out: TextIO | None = None, twins: str = "wire") -> int:
     """Run a rig until its duration ends or a stop arrives, as ``hil run`` does.
 
     Args:
@@ -76,13 +76,17 @@ def run(cfg: RigConfig, *, lockstep: bool = False, duration_s: float | None = No
         seed: the simulated world's seed (overrides ``scenario.seed``).
         telemetry: False for no zenoh session (``hil run --no-telemetry``), whatever the rig says.
         out: where the run's lines go (default stderr).
+        twins: ``"wire"`` (the twins speak the devices' protocols to the real drivers) or
+            ``"fast"`` (plain models without the wire: lockstep sweeps only; ``hil run --twins``).
 
     Returns:
         The exit status ``hil run`` would have: 0 a normal end, 3 a fault, 4 the recording or
         telemetry sidecar failed (``hil.launch.EXIT_*``).
 
     Raises:
-        ConfigError: the recording cannot be written where asked (before anything starts).
+        ConfigError: the recording cannot be written where asked, or ``twins`` is one the run
+            cannot have (``fast`` in real time, on hardware, with faults, or a kind without one),
+            before anything starts.
         TypeError: an argument of the wrong type.
     """
     from hil.config.model import RigConfig
@@ -108,7 +112,7 @@ def run(cfg: RigConfig, *, lockstep: bool = False, duration_s: float | None = No
     if not telemetry and cfg.telemetry.enabled:
         cfg = dataclasses.replace(cfg, telemetry=dataclasses.replace(cfg.telemetry, enabled=False))
     return _run(cfg, lockstep=lockstep, duration_s=None if duration_s is None else float(duration_s),
-                record_path=target, seed=seed, out=sys.stderr if out is None else out)
+                record_path=target, seed=seed, out=sys.stderr if out is None else out, twins=twins)
 
 
 def read_recording(path: str | os.PathLike[str]) -> Recording:
@@ -189,6 +193,8 @@ def rerun(path: str | os.PathLike[str], record_path: str | os.PathLike[str] | No
         record_path: the new recording; default ``<RUN>-rerun.mcap`` beside it.
         sets: overrides applied after the recorded ones (``KEY=VALUE``, value as TOML).
         out: where the run's lines go (default stderr).
+        twins: ``"wire"`` (the twins speak the devices' protocols to the real drivers) or
+            ``"fast"`` (plain models without the wire: lockstep sweeps only; ``hil run --twins``).
 
     Returns:
         The run's exit status, as :func:`run`'s.

@@ -126,3 +126,14 @@ def test_run_without_a_recording_and_an_existing_path_refused(tmp_path: Path) ->
         hil.run(cfg, lockstep=True, duration_s=0.2, record_path=taken, telemetry=False)
     assert taken.read_bytes() == b""
     assert hil.run(cfg, lockstep=True, duration_s=0.5, record_path=False, telemetry=False) == 0
+
+
+def test_run_takes_the_twins_and_the_recording_names_them(tmp_path: Path) -> None:
+    cfg = hil.load_config(DEFAULT_RIG)
+    with pytest.raises(ConfigError, match="--lockstep as well"):
+        hil.run(cfg, twins="fast", duration_s=0.2, record_path=False, telemetry=False)
+    with pytest.raises(ConfigError, match="one of"):
+        hil.run(cfg, lockstep=True, twins="quick", duration_s=0.2, record_path=False, telemetry=False)
+    rec = tmp_path / "fast.mcap"
+    assert hil.run(cfg, lockstep=True, twins="fast", duration_s=0.5, record_path=rec, telemetry=False) == 0
+    assert json.loads(hil.read_recording(rec).rerun["twins"]) == "fast"

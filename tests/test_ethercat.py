@@ -574,7 +574,7 @@ def test_from_url_rejects_bad_urls(url: str, match: str) -> None:
 
 def test_from_url_without_pysoem(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setitem(sys.modules, "pysoem", None)  # makes `import pysoem` raise ImportError
-    with pytest.raises(TransportError, match=r"pysoem is not installed \(pip install force-hil\[ethercat\]\)"):
+    with pytest.raises(TransportError, match=r"pysoem is not installed \(pip install -e '\.\[ethercat\]'\)"):
         CspAxisDriver.from_url("ethercat://eth0?slave=1", counts_per_m=CPM)
 
 

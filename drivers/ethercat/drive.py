@@ -70,7 +70,7 @@ log = logging.getLogger(__name__)
 CIA402_STEP_TIMEOUT_CYCLES = 500  # one CiA 402 transition (canopen allows 0.4-0.8 s): counted in cycles
 FAULT_RESET_ATTEMPTS = 3
 SM_WATCHDOG_MAX_S = 0xFFFF * 100e-6  # ESC register 0x0420: 16 bits of 100 µs (the power-up divider)
-INSTALL_HINT = "pip install force-hil[ethercat]"
+INSTALL_HINT = "pip install -e '.[ethercat]'"
 
 
 # compared by identity in read(): a State in a set is hashed by Enum.__hash__, in Python
