@@ -189,7 +189,7 @@ def test_ray_not_installed_is_one_clear_line(tmp_path: Path, monkeypatch: pytest
     assert bench_main(["--rig", str(rig), "--out", str(tmp_path / "out"), "--ray", "auto"]) == 2
     err = capsys.readouterr().err
     assert err == f"hil: bench: {MISSING_RAY}\n"
-    assert "pip install 'force-hil[ray]'" in err
+    assert "pip install -e '.[ray]'" in err
     assert not (tmp_path / "out").exists()
 
 

@@ -68,7 +68,7 @@ from hil.errors import ConfigError
 from hil.tools.progress import Progress
 
 #: what ``--ray`` says when Ray is missing (the extras' install-hint style)
-MISSING_RAY = "--ray needs ray, which is not installed: pip install 'force-hil[ray]'"
+MISSING_RAY = "--ray needs ray, which is not installed: pip install -e '.[ray]'"
 #: the ``--ray`` value that starts a local cluster for the bench
 AUTO = "auto"
 #: Ray's switch for a loopback-only cluster (read when ``ray`` is imported)
@@ -169,7 +169,7 @@ def _connect(address: str, workers: int) -> Any:
     try:
         import ray
     except ImportError as err:  # found by ray_missing, yet broken
-        raise ConfigError("--ray", "--ray", address, f"a ray that imports ({err}): pip install 'force-hil[ray]'") from None
+        raise ConfigError("--ray", "--ray", address, f"a ray that imports ({err}): pip install -e '.[ray]'") from None
     quiet = {"log_to_driver": False, "logging_level": logging.ERROR}
     try:
         if address == AUTO:

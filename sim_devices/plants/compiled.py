@@ -69,7 +69,7 @@ def _choose() -> tuple[str, Callable[..., tuple[int, float, float]] | None]:
         except ImportError as err:
             if want == "numba":
                 raise RuntimeError(f"{ENV} = numba: numba cannot be imported ({err}); install the extra "
-                                   f"(pip install 'force-hil[fast]') or set {ENV}=python") from err
+                                   f"(pip install -e '.[fast]') or set {ENV}=python") from err
     _CHOSEN.append(("numba" if kernel is not None else "python", kernel))
     return _CHOSEN[0]
 
