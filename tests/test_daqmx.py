@@ -405,14 +405,22 @@ def test_shared_memory_round_trip_paced_by_the_daqs_sample_clock() -> None:
         assert r.values["position"] == pytest.approx(30e-6, abs=20e-6 * LSB_V)  # out and back in
         assert r.values["force.x"] == pytest.approx(0.1e-3, abs=2e-4 * LSB_V)
         assert clock.now_s() >= 1000 * 1e-4
-        assert clock.misses < clock.ticks // 2  # late now and then (the board's sleep jitter), not always
-        before = clock.misses
-        time.sleep(0.005)  # the loop stalls 5 ms (the point of the test): about 50 sample clocks pass unseen
-        clock.wait()
-        assert clock.last_lost >= 30 and clock.misses - before == clock.last_lost
+        # how often the loop was late is the host's business (beside a CPU hog a 10 kHz loop in a
+        # test process is late on most ticks): what the clock must never do is count more lost
+        # samples than sample clocks have passed
+        assert 0 <= clock.misses <= round(clock.now_s() / 1e-4)
         # faults cross the processes in the block: fire them from a second view, as the world would
         world = SimDaq.attach(spec[1])
         try:
+            before, passed_from = clock.misses, world.sample_count
+            # the loop stalls (the point of the test) until 50 sample clocks have passed unseen:
+            # judged by the board's own count, not by a sleep a starved board may not fill
+            deadline = time.monotonic() + 10.0
+            while world.sample_count - passed_from < 50 and time.monotonic() < deadline:
+                time.sleep(0.001)
+            assert world.sample_count - passed_from >= 50, "the board process made no sample clocks for 10 s"
+            clock.wait()
+            assert clock.last_lost >= 30 and clock.misses - before == clock.last_lost
             world.sim_late(3)
             assert [dev.sample_clock_waiter()() for _ in range(3)] == [True, True, True]
             world.sim_overrun()
