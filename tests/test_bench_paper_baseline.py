@@ -16,7 +16,7 @@ from rigutil import DEFAULT_RIG
 
 FIXED = """
 [controllers.fixed_reference]
-class = "controllers.fixed_reference:FixedReferenceController"
+class = "controllers.impedance:FixedReferenceController"
 m = 1.0
 b = 200.0
 k = 2000.0

@@ -11,7 +11,7 @@ import math
 import pytest
 
 from controllers.base import Observation
-from controllers.fixed_reference import FixedReferenceController
+from controllers.impedance import FixedReferenceController
 from controllers.impedance import ImpedanceFilter
 
 

@@ -10,7 +10,7 @@ import pytest
 
 from controllers.base import Observation
 from controllers.variable_damping import VariableDampingController
-from controllers.variable_damping_touchdown import VariableDampingTouchdownController
+from controllers.variable_damping import VariableDampingTouchdownController
 from hil.config.load import load_config
 from sim_devices.plants.surfaces import (ComplianceSineStiffness, SineStiffness, stiffness_profile_from_config,
                                          surface_from_config)
