@@ -113,42 +113,8 @@ def _run_once(cfg: RigConfig, seconds: float, tick_ns: list[int] | None = None, 
 
 
 @contextlib.contextmanager
-def _each_call(cls: type, name: str, times_ns: list[int]) -> Iterator[None]:
-    """Wrap ``cls.name`` so each call appends its wall time (ns) to ``times_ns``; restored after."""
-    own = name in cls.__dict__
-    original = getattr(cls, name)
-    pc, append = time.perf_counter_ns, times_ns.append
-
-    @functools.wraps(original)
-    def wrapper(*args: Any, **kwargs: Any) -> Any:
-        t0 = pc()
-        try:
-            return original(*args, **kwargs)
-        finally:
-            append(pc() - t0)
-
-    setattr(cls, name, wrapper)
-    try:
-        yield
-    finally:
-        if own:
-            setattr(cls, name, original)
-        else:
-            delattr(cls, name)
-
-
-def _percentile_us(times_ns: list[int], q: float) -> float:
-    """The ``q`` quantile (0 < q < 1, nearest rank) of ``times_ns``, µs; NaN when empty."""
-    if not times_ns:
-        return float("nan")
-    ordered = sorted(times_ns)
-    return ordered[min(len(ordered) - 1, max(0, math.ceil(q * len(ordered)) - 1))] / 1e3
-
-
-@contextlib.contextmanager
-def _timed(cls: type, name: str, bucket: list[int]) -> Iterator[None]:
-    """Wrap ``cls.name`` so its calls add their wall time (ns) to ``bucket[0]`` and count
-    themselves in ``bucket[1]``; restored after."""
+def _wrapped(cls: type, name: str, record: Callable[[int], None]) -> Iterator[None]:
+    """Wrap ``cls.name`` so each call hands its wall time (ns) to ``record``; restored after."""
     own = name in cls.__dict__
     original = getattr(cls, name)
     pc = time.perf_counter_ns
@@ -159,8 +125,7 @@ def _timed(cls: type, name: str, bucket: list[int]) -> Iterator[None]:
         try:
             return original(*args, **kwargs)
         finally:
-            bucket[0] += pc() - t0
-            bucket[1] += 1
+            record(pc() - t0)
 
     setattr(cls, name, wrapper)
     try:
@@ -170,6 +135,29 @@ def _timed(cls: type, name: str, bucket: list[int]) -> Iterator[None]:
             setattr(cls, name, original)
         else:
             delattr(cls, name)
+
+
+def _each_call(cls: type, name: str, times_ns: list[int]) -> contextlib.AbstractContextManager[None]:
+    """Wrap ``cls.name`` so each call appends its wall time (ns) to ``times_ns``; restored after."""
+    return _wrapped(cls, name, times_ns.append)
+
+
+def _percentile_us(times_ns: list[int], q: float) -> float:
+    """The ``q`` quantile (0 < q < 1, nearest rank) of ``times_ns``, µs; NaN when empty."""
+    if not times_ns:
+        return float("nan")
+    ordered = sorted(times_ns)
+    return ordered[min(len(ordered) - 1, max(0, math.ceil(q * len(ordered)) - 1))] / 1e3
+
+
+def _timed(cls: type, name: str, bucket: list[int]) -> contextlib.AbstractContextManager[None]:
+    """Wrap ``cls.name`` so its calls add their wall time (ns) to ``bucket[0]`` and count
+    themselves in ``bucket[1]``; restored after (``_Probe`` measures this same wrapper's cost)."""
+    def add(dt_ns: int) -> None:
+        bucket[0] += dt_ns
+        bucket[1] += 1
+
+    return _wrapped(cls, name, add)
 
 
 class _Probe:
