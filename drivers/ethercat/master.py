@@ -457,7 +457,7 @@ class LinePort:
         if line._sent > line._collected or line._last is None:
             wkc = int(line.master.receive_processdata(timeout_us))
             frames, line._collected = line._sent - line._collected, line._sent
-            line._last = Frame(wkc, max(frames, 1), *line._snapshot)
+            line._last = tuple.__new__(Frame, (wkc, max(frames, 1), *line._snapshot))  # skips Frame's Python __new__
         return line._last
 
     def expected_wkc(self, frame: Frame) -> int:

@@ -21,6 +21,14 @@ State machine (transition numbers in brackets, ``*`` = automatic)::
     any --[13* fault]--> FAULT REACTION ACTIVE --[14*]--> FAULT --[15 fault reset edge]-->
         SWITCH ON DISABLED
     QUICK STOP ACTIVE --[16 enable operation, option codes 5-8 only]--> OPERATION ENABLED
+
+Decisions taken here:
+
+* ``State`` and ``Command`` hash by identity (``object.__hash__``), not by name in Python as
+  ``enum.Enum`` does: the twins look them up several times a cycle (issue 18). Members compare by
+  identity, so equal ones hash equal; only a set's iteration order changes, never fixed anyway.
+* ``decode_controlword`` reads a 16-entry table built from ``COMMAND_MASKS`` (bit 7 handled
+  first), the loop's first match; tests/test_cia402_speed.py pins it against the loop.
 """
 from __future__ import annotations
 
@@ -32,6 +40,8 @@ from typing import Final
 
 class State(enum.Enum):
     """The eight states of the CiA 402 power state machine (value = the standard's name)."""
+
+    __hash__ = object.__hash__  # identity: cheap in the twins' per-cycle lookups (module docstring)
 
     NOT_READY_TO_SWITCH_ON = "NOT READY TO SWITCH ON"
     SWITCH_ON_DISABLED = "SWITCH ON DISABLED"
@@ -125,6 +135,8 @@ CW_HALT_BIT: Final = 0x0100
 class Command(enum.Enum):
     """A device-side decoded controlword command."""
 
+    __hash__ = object.__hash__  # identity, as State's (module docstring)
+
     SHUTDOWN = "shutdown"
     SWITCH_ON = "switch on"  # same bits as "disable operation"
     ENABLE_OPERATION = "enable operation"
@@ -158,17 +170,20 @@ def decode_controlword(controlword: int, previous: int = 0) -> Command:
     Raises:
         ValueError: If either value is not a u16.
     """
-    for name, value in (("controlword", controlword), ("previous controlword", previous)):
-        if not 0 <= value <= 0xFFFF:
-            raise ValueError(f"{name} {value!r} out of range: expected a u16 (0..0xFFFF)")
-    if controlword & CW_FAULT_RESET_BIT:
-        if not previous & CW_FAULT_RESET_BIT:
-            return Command.FAULT_RESET
-        controlword &= ~CW_FAULT_RESET_BIT
-    for command, (mask, value) in COMMAND_MASKS.items():
-        if controlword & mask == value:
-            return command
-    raise AssertionError("unreachable: COMMAND_MASKS cover every controlword with bit 7 clear")
+    if not (0 <= controlword <= 0xFFFF and 0 <= previous <= 0xFFFF):  # one test on the per-cycle path
+        for name, value in (("controlword", controlword), ("previous controlword", previous)):
+            if not 0 <= value <= 0xFFFF:
+                raise ValueError(f"{name} {value!r} out of range: expected a u16 (0..0xFFFF)")
+    if controlword & CW_FAULT_RESET_BIT and not previous & CW_FAULT_RESET_BIT:
+        return Command.FAULT_RESET
+    return _COMMAND_BY_LOW_BITS[controlword & _COMMAND_BITS]
+
+
+# with bit 7 clear every mask's other bits lie within 0x0F: the first match for each low nibble
+_COMMAND_BITS: Final = 0x000F
+_COMMAND_BY_LOW_BITS: Final[tuple[Command, ...]] = tuple(
+    next(c for c, (mask, value) in COMMAND_MASKS.items() if bits & mask == value) for bits in range(_COMMAND_BITS + 1)
+)
 
 
 # Command-driven transitions: (from, command) -> (to, transition number). A command without an

@@ -34,6 +34,10 @@ Decisions taken here (the twin's, not the standard's):
   when): with the power stage on, fault with ``code`` (13); from READY TO SWITCH ON or SWITCHED ON,
   fall back to SWITCH ON DISABLED (7, 10) without a fault, since nothing moves there; otherwise
   nothing.
+* The statusword's state bits with remote (9) and voltage enabled (4) are one table per state
+  (``_BASE_WORD``), and ``step`` looks the command's transition up itself before calling
+  ``_command``: the words and the transitions taken are the ones before, with fewer Python calls
+  per cycle (issue 18, lockstep speed; pinned bit for bit by tests/test_cia402_speed.py).
 """
 from __future__ import annotations
 
@@ -46,6 +50,20 @@ FOLLOWING_ERROR_CODE = 0x8611
 _POWER_ON = frozenset({State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE})
 _VOLTAGE = frozenset({State.READY_TO_SWITCH_ON, State.SWITCHED_ON, State.OPERATION_ENABLED,
                       State.QUICK_STOP_ACTIVE})
+#: per state: its state bits, remote (bit 9) and, with the power stage supplied, voltage enabled (bit 4)
+_BASE_WORD: dict[State, int] = {
+    state: p402.statusword_for(state) | p402.SW_REMOTE | (p402.SW_VOLTAGE_ENABLED if state in _VOLTAGE else 0)
+    for state in State
+}
+_OPERATION_ENABLED = State.OPERATION_ENABLED
+_FAULT_STATES = p402.FAULT_STATES
+_AUTOMATIC = p402.AUTOMATIC_TRANSITIONS
+_TRANSITIONS = p402.TRANSITIONS
+_decode_controlword = p402.decode_controlword
+_SW_TARGET_REACHED = p402.SW_TARGET_REACHED
+_SW_INTERNAL_LIMIT = p402.SW_INTERNAL_LIMIT
+_SW_DRIVE_FOLLOWS_COMMAND = p402.SW_DRIVE_FOLLOWS_COMMAND
+_SW_FOLLOWING_ERROR = p402.SW_FOLLOWING_ERROR
 
 
 class Cia402Device:
@@ -106,7 +124,7 @@ class Cia402Device:
     @property
     def follows(self) -> bool:
         """The drive follows its cyclic targets (OPERATION ENABLED)."""
-        return self.state is State.OPERATION_ENABLED
+        return self.state is _OPERATION_ENABLED
 
     @property
     def quick_stopping(self) -> bool:
@@ -116,18 +134,24 @@ class Cia402Device:
     @property
     def statusword(self) -> int:
         """The statusword 0x6041 of the present state and flags."""
+        return self.current_statusword()
+
+    def current_statusword(self) -> int:
+        """The statusword 0x6041 of the present state and flags, as ``statusword``.
+
+        A method beside the property for the per-cycle callers (``step``, the twins' cycles): a
+        property read is not specialized by Python 3.11's interpreter, a method call is.
+        """
         state = self.state
-        word = p402.statusword_for(state) | p402.SW_REMOTE
-        if state in _VOLTAGE:
-            word |= p402.SW_VOLTAGE_ENABLED
+        word = _BASE_WORD[state]
         if self.target_reached:
-            word |= p402.SW_TARGET_REACHED
+            word |= _SW_TARGET_REACHED
         if self.internal_limit:
-            word |= p402.SW_INTERNAL_LIMIT
-        if state is State.OPERATION_ENABLED and self.mode_selected:
-            word |= p402.SW_DRIVE_FOLLOWS_COMMAND
-        if self.following_error or (state in p402.FAULT_STATES and self.error_code == FOLLOWING_ERROR_CODE):
-            word |= p402.SW_FOLLOWING_ERROR
+            word |= _SW_INTERNAL_LIMIT
+        if state is _OPERATION_ENABLED and self.mode_selected:
+            word |= _SW_DRIVE_FOLLOWS_COMMAND
+        if self.following_error or (state in _FAULT_STATES and self.error_code == FOLLOWING_ERROR_CODE):
+            word |= _SW_FOLLOWING_ERROR
         return word
 
     # ----- the cycle -----
@@ -148,7 +172,7 @@ class Cia402Device:
         """
         command: Command | None = None
         if controlword is not None:
-            command = p402.decode_controlword(controlword, self.controlword)
+            command = _decode_controlword(controlword, self.controlword)
             self.controlword = controlword
         self._t_s = t_s
         state = self.state
@@ -162,12 +186,14 @@ class Cia402Device:
             elif state in _VOLTAGE:
                 self._go(State.SWITCH_ON_DISABLED, {State.READY_TO_SWITCH_ON: 7, State.SWITCHED_ON: 10,
                                                      State.OPERATION_ENABLED: 9}.get(state, 12))
-        elif state in p402.AUTOMATIC_TRANSITIONS and self._automatic_due(state):
-            to, number = p402.AUTOMATIC_TRANSITIONS[state]
+        elif state in _AUTOMATIC and self._automatic_due(state):
+            to, number = _AUTOMATIC[state]
             self._go(to, number)
         elif command is not None:
-            self._command(state, command)
-        return self.statusword
+            step = _TRANSITIONS.get((state, command))
+            if step is not None:  # a command that does not apply in this state is ignored
+                self._command(step)
+        return self.current_statusword()
 
     def fault(self, code: int) -> None:
         """The drive detected a fault: transition 13 to FAULT REACTION ACTIVE with ``code`` in 0x603F.
@@ -238,10 +264,7 @@ class Cia402Device:
             return True
         return option in p402.QUICK_STOP_OPTIONS_TO_DISABLED and self._t_s >= self._qs_until_s
 
-    def _command(self, state: State, command: Command) -> None:
-        step = p402.TRANSITIONS.get((state, command))
-        if step is None:
-            return  # a command that does not apply in this state is ignored
+    def _command(self, step: tuple[State, int]) -> None:
         to, number = step
         if number == 16 and self._quick_stop_option not in p402.QUICK_STOP_OPTIONS_STAY:
             return

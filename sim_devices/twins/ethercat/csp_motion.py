@@ -1,5 +1,11 @@
 """The EtherCAT twin's CSP motion layer between the target the master sends and the demand the
 drive follows: the software position limits (0x607D) and the speed limit (0x6080).
+
+Decisions taken here:
+
+* The entries' values are used as they are, without ``int()``: every value the dictionary holds
+  for these objects is an int (``build_od``'s, or ``struct.unpack``'s in ``sdo_write``), and the
+  call cost 3 of the ~60 Python-level operations per cycle (issue 18, lockstep speed).
 """
 from __future__ import annotations
 
@@ -7,6 +13,8 @@ import math
 
 import drivers.profiles.cia402 as p402
 from sim_devices.twins.ethercat.object_dictionary import Entry
+
+_copysign = math.copysign
 
 
 class CspLimits:
@@ -18,12 +26,14 @@ class CspLimits:
         self._limit_lo_entry = od[(p402.OBJ_SOFTWARE_POSITION_LIMIT, 1)]
         self._limit_hi_entry = od[(p402.OBJ_SOFTWARE_POSITION_LIMIT, 2)]
         self._max_speed_entry = od[(p402.OBJ_MAX_MOTOR_SPEED, 0)]
-        self._prev_demand: tuple[int | None, float] = (None, 0.0)
+        # the last demand let through and its time (None: the speed limit starts afresh)
+        self._prev_target: int | None = None
+        self._prev_t_s = 0.0
         self.limited = False  # a limit of the drive's own clamped the target this cycle
 
     def restart(self, t_s: float) -> None:
         """The drive stopped following: when it is enabled again its speed limit starts afresh."""
-        self._prev_demand = (None, t_s)
+        self._prev_target, self._prev_t_s = None, t_s
 
     def limit_demand(self, target: int, t_s: float) -> int:
         """The target as the drive lets it through.
@@ -37,15 +47,18 @@ class CspLimits:
         demand keeps the drive within 0x6080 either way, and the following error (0x6065) still
         trips if the command runs away for real.
         """
-        lo = int(self._limit_lo_entry.value)
-        hi = int(self._limit_hi_entry.value)
+        lo: int = self._limit_lo_entry.value  # type: ignore[assignment]  # ints (module docstring)
+        hi: int = self._limit_hi_entry.value  # type: ignore[assignment]
         if lo < hi and not lo <= target <= hi:
             target, self.limited = min(max(target, lo), hi), True
-        vmax = int(self._max_speed_entry.value)
-        prev, t_prev = self._prev_demand
+        vmax: int = self._max_speed_entry.value  # type: ignore[assignment]
+        prev = self._prev_target
         if vmax > 0 and prev is not None and target != prev:
-            step = vmax * max(t_s - t_prev, 1e-4)
+            dt_s = t_s - self._prev_t_s
+            if dt_s < 1e-4:  # as max(dt_s, 1e-4), NaN included
+                dt_s = 1e-4
+            step = vmax * dt_s
             if abs(target - prev) > step:
-                target = round(prev + math.copysign(step, target - prev))
-        self._prev_demand = (target, t_s)
+                target = round(prev + _copysign(step, target - prev))
+        self._prev_target, self._prev_t_s = target, t_s
         return target

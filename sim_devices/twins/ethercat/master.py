@@ -40,6 +40,7 @@ Decisions taken here (the simulation's, where pysoem/SOEM leave it to the hardwa
 """
 from __future__ import annotations
 
+from operator import attrgetter
 from typing import Callable
 
 from drivers.ethercat import protocol as ecat
@@ -52,6 +53,7 @@ ESC_WD_UNIT_S = 40e-9 * (2498 + 2)  # one watchdog count at the ESC's power-up d
 __all__ = ["ConfigMapError", "LocalWire", "NetworkInterfaceNotOpenError", "SdoError", "SimMaster", "Wire", "WkcError",
            "as_line"]
 CONFIG_TIMEOUT_S = 0.5  # wait for INIT/PRE-OP in config_init
+_output_of = attrgetter("_output")
 
 
 class SimSlave:
@@ -82,10 +84,10 @@ class SimSlave:
         """AL status code from the last read_state / state_check."""
         return self._al_status
 
-    @property
-    def input(self) -> bytes:
-        """The slave's inputs in the IO map (updated by receive_processdata)."""
-        return self._input
+    #: The slave's inputs in the IO map (updated by receive_processdata), read-only as pysoem's.
+    #: Its getter is C (``attrgetter``): a Python property is not specialized by Python 3.11 and the
+    #: driver reads this every tick (issue 18, lockstep speed).
+    input = property(attrgetter("_input"), doc="The slave's inputs in the IO map (updated by receive_processdata).")
 
     @property
     def output(self) -> bytes:
@@ -376,8 +378,9 @@ class SimMaster:
 
     def send_processdata(self, *, release_gil: bool | None = None) -> int:
         """Send one frame with every slave's outputs; returns > 0."""
-        self._check_open()
-        self._wire.send([slave._output for slave in self.slaves])
+        if not self._open:  # _check_open() without its call on the per-tick path
+            self._check_open()
+        self._wire.send(list(map(_output_of, self.slaves)))  # C-level, no comprehension frame per tick
         self._frames_in_flight += 1
         return 1
 
@@ -388,7 +391,8 @@ class SimMaster:
             The sum of their working counters, or -1 (EC_NOFRAME) when none is in flight or none
             came back.
         """
-        self._check_open()
+        if not self._open:  # as in send_processdata
+            self._check_open()
         frames, self._frames_in_flight = self._frames_in_flight, 0
         if not frames:
             return ecat.NO_FRAME

@@ -52,6 +52,10 @@ Decisions taken here (they are the twin's, not the standard's):
 * ``cycle()`` sends the statusword ``Cia402Device.step`` returned unless the cycle then changed
   the drive's state or flags (a following error, a limit), when it asks the device again: the
   same word, without computing it twice 1000 times a second (issue 10, lockstep speed).
+* ``cycle()`` does ``_update_flags()`` and ``_actual_counts()`` inline (the clamp by comparisons)
+  and reads its constants from module bindings, not through ``ecat.``/``p402.``: the same values
+  in the same order, half the instructions per cycle (issue 18; tests/test_cia402_speed.py holds
+  a trace of the twin and driver taken before the change).
 """
 from __future__ import annotations
 
@@ -77,6 +81,13 @@ from sim_devices.twins.ethercat.sim_controls import CspSimControls, TwinState  #
 from sim_devices.twins.ethercat.process_image import PDO_MAPPINGS, FixedImage, install_fixed
 
 _FAULT_COMMUNICATION_LOST = 0x8130
+# bound once: cycle() runs 1000 times a simulated second per drive (issue 18, lockstep speed)
+_OP, _SAFEOP = ecat.OP_STATE, ecat.SAFEOP_STATE
+_WKC_OP, _WKC_SAFEOP = ecat.EXPECTED_WKC_ONE_SLAVE, ecat.WKC_PER_INPUT_SLAVE
+_CSP = int(p402.CSP)
+_NOT_FOLLOWS = ~p402.SW_DRIVE_FOLLOWS_COMMAND
+_OPERATION_ENABLED = p402.State.OPERATION_ENABLED
+_I32_MIN, _I32_MAX = ecat.I32_MIN, ecat.I32_MAX
 
 
 class CspSlaveTwin(CspSimControls):
@@ -289,7 +300,8 @@ class CspSlaveTwin(CspSimControls):
         """
         if len(outputs) != self.rx_size:
             raise ValueError(f"outputs image of {len(outputs)} bytes, expected {self.rx_size}")
-        if self._connected and self._al_state in (ecat.SAFEOP_STATE, ecat.OP_STATE):
+        al_state = self._al_state
+        if self._connected and (al_state == _SAFEOP or al_state == _OP):
             self._rx_buffer = bytes(outputs)
             self._new_outputs = True
             self._outputs_valid = True
@@ -302,10 +314,11 @@ class CspSlaveTwin(CspSimControls):
         """
         if not self._connected:
             return 0, self._inputs
-        if self._al_state == ecat.OP_STATE:
-            return ecat.EXPECTED_WKC_ONE_SLAVE, self._inputs
-        if self._al_state == ecat.SAFEOP_STATE:
-            return ecat.WKC_PER_INPUT_SLAVE, self._inputs
+        al_state = self._al_state
+        if al_state == _OP:
+            return _WKC_OP, self._inputs
+        if al_state == _SAFEOP:
+            return _WKC_SAFEOP, self._inputs
         return 0, self._inputs
 
     # ----- the drive's cycle -----
@@ -316,45 +329,58 @@ class CspSlaveTwin(CspSimControls):
         Args:
             t_s: Simulated time of this SYNC0 event in seconds (monotonic).
         """
-        if self._al_state == ecat.OP_STATE:
+        al_state = self._al_state
+        if al_state == _OP:
             if self._new_outputs or self._last_output_t_s is None:
                 self._last_output_t_s = t_s
             elif self._esc.watchdog_s > 0 and t_s - self._last_output_t_s > self._esc.watchdog_s:  # 0x0420 = 0: off
                 self._al_state, self._al_error, self._al_status = ecat.SAFEOP_STATE, True, ecat.AL_STATUS_SM_WATCHDOG
-        applied = self._al_state == ecat.OP_STATE
+                al_state = _SAFEOP
+        applied = al_state == _OP
         controlword: int | None = None
         if applied:  # the buffer always holds rx_size bytes (pd_write checks them)
             controlword, self._target_counts = self._rx_unpack(self._rx_buffer)
         self._new_outputs = False
         device = self.device
         before = device.state
-        flags = (device.internal_limit, device.following_error)
+        limit_before, following_before = device.internal_limit, device.following_error
         word = device.step(controlword, t_s)  # the statusword after the cycle, with these flags
         stepped = device.state
         if not applied and stepped is before:
             device.communication_lost(_FAULT_COMMUNICATION_LOST)
-        self._limits.limited = False
-        mode = int(self._mode_entry.value)
-        if device.follows and mode == p402.CSP:
-            demand_m = self._limits.limit_demand(self._target_counts, t_s) / self._counts_per_m
-            window_m = int(self._window_entry.value) / self._counts_per_m
-            if abs(demand_m - self.position_actual_m) > window_m:
+        limits = self._limits
+        limits.limited = False
+        mode = self._mode_entry.value  # an int, as every value of the dictionary (csp_motion)
+        actual_m = self.position_actual_m
+        if device.state is _OPERATION_ENABLED and mode == _CSP:  # device.follows
+            demand_m = limits.limit_demand(self._target_counts, t_s) / self._counts_per_m
+            window_m = self._window_entry.value / self._counts_per_m  # type: ignore[operator]
+            if abs(demand_m - actual_m) > window_m:
                 device.fault(FOLLOWING_ERROR_CODE)
-                self.position_demand_m = self.position_actual_m
+                self.position_demand_m = actual_m
             else:
                 self.position_demand_m = demand_m
         else:
-            self.position_demand_m = self.position_actual_m  # not following: hold where it is
-            self._limits.restart(t_s)  # a drive enabled again starts its speed limit afresh
-        self._update_flags()
-        if self._al_state in (ecat.SAFEOP_STATE, ecat.OP_STATE):
+            self.position_demand_m = actual_m  # not following: hold where it is
+            limits.restart(t_s)  # a drive enabled again starts its speed limit afresh
+        # as _update_flags(): the device ORs the motion layer's and sim_'s flags into the statusword
+        device.internal_limit = limits.limited or self._sim_internal_limit
+        device.following_error = self._sim_following_error
+        if al_state == _SAFEOP or al_state == _OP:
             # the word step() returned holds unless the cycle changed the state or a flag since
             # (the device's statusword costs about 1 µs; this runs 1000 times a second)
-            if device.state is not stepped or (device.internal_limit, device.following_error) != flags:
-                word = device.statusword
-            if mode != p402.CSP:
-                word &= ~p402.SW_DRIVE_FOLLOWS_COMMAND  # as _statusword(): bit 12 in CSx only
-            self._inputs = self._tx_pack(word, self._actual_counts())  # both in range by construction
+            if (device.state is not stepped or device.internal_limit != limit_before
+                    or device.following_error != following_before):
+                word = device.current_statusword()
+            if mode != _CSP:
+                word &= _NOT_FOLLOWS  # as _statusword(): bit 12 in CSx only
+            # as _actual_counts(), clamped by comparisons (both in range by construction)
+            counts = round(actual_m * self._counts_per_m)
+            if counts > _I32_MAX:
+                counts = _I32_MAX
+            elif counts < _I32_MIN:
+                counts = _I32_MIN
+            self._inputs = self._tx_pack(word, counts)
 
     def _update_flags(self) -> None:
         # the device ORs its flags into the statusword; they are the motion layer's and sim_'s
