@@ -11,6 +11,10 @@ Decisions taken here:
   frames for ``ft:drop``, ``ft:corrupt`` and ``ft:garbage``. Faults without an argument refuse one,
   so a typo such as ``axis:quick_stop=1`` is an error, not a silently ignored value.
 * A schedule fires each entry once, at the first device step whose time is at or after its time.
+* ``FaultSchedule.step`` calls ``each_step`` only on the twins whose kind overrides
+  ``TwinKind.each_step`` (the base one does nothing), found once per twins mapping and again when
+  its size changes: the other calls did nothing, twice per world step (issue 18, lockstep speed).
+  A world fills its twins once, before its first step, and never swaps one for another.
 """
 from __future__ import annotations
 
@@ -174,6 +178,9 @@ class FaultSchedule:
     def __init__(self, specs: tuple[FaultSpec, ...]) -> None:
         self._pending = sorted(specs, key=lambda s: s.t_s)
         self.fired: list[tuple[float, FaultSpec]] = []
+        self._for: Mapping[str, Any] | None = None  # the twins mapping _each was found for, at its size _n
+        self._n = 0
+        self._each: tuple[tuple[Any, Any], ...] = ()  # (kinder.each_step, twin) that do something
 
     def step(self, t_s: float, twins: Mapping[str, Any]) -> None:
         """Fire every fault due at or before ``t_s``; called once per device step, before the twins
@@ -188,5 +195,15 @@ class FaultSchedule:
             h = twins[spec.device]
             h.kinder.fire(h.twin, spec.fault, spec.arg)
             self.fired.append((t_s, spec))
-        for h in twins.values():
-            h.kinder.each_step(h.twin)
+        if twins is not self._for or len(twins) != self._n:
+            self._each, self._for, self._n = _stepping(twins), twins, len(twins)
+        for each_step, twin in self._each:
+            each_step(twin)
+
+
+def _stepping(twins: Mapping[str, Any]) -> tuple[tuple[Any, Any], ...]:
+    """(bound ``each_step``, twin) of the twins whose kind overrides ``TwinKind.each_step``, in order."""
+    from sim_devices.twins.base import TwinKind
+
+    noop = TwinKind.each_step
+    return tuple((h.kinder.each_step, h.twin) for h in twins.values() if type(h.kinder).each_step is not noop)

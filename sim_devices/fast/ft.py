@@ -80,10 +80,13 @@ class FastKwr75:
             kgf = _F32.unpack(_F32.pack(a / g + oa, b / g + ob, c / g + oc, d / g + od, e / g + oe, f / g + of))
         except (OverflowError, struct.error):
             return None  # the wire twin could not encode it either: no frame
-        for v, lim in zip(kgf, self._limits_kgf):
-            if not abs(v) <= lim:  # NaN too: the driver's parser drops the frame
-                return None
-        return (kgf[0] * g, kgf[1] * g, kgf[2] * g, kgf[3] * g, kgf[4] * g, kgf[5] * g)
+        ka, kb, kc, kd, ke, kf = kgf
+        la, lb, lc, ld, le, lf = self._limits_kgf
+        # NaN too: the driver's parser drops the frame
+        if not (abs(ka) <= la and abs(kb) <= lb and abs(kc) <= lc and abs(kd) <= ld and abs(ke) <= le
+                and abs(kf) <= lf):
+            return None
+        return (ka * g, kb * g, kc * g, kd * g, ke * g, kf * g)
 
     def take(self) -> tuple[tuple[float, ...] | None, bool]:
         """(the newest sample or None, whether a new one arrived since the last take)."""

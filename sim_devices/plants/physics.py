@@ -229,13 +229,15 @@ def advance_axis(axis: PositionAxis, t_s: float, h_s: float) -> None:
     only places where a delayed setpoint takes effect (the first step starting at or after
     ``t_set + delay_s``).
     """
-    n = round((t_s - axis.t_s) / h_s)
+    # ``axis._t_ns / NS_PER_S`` is ``axis.t_s``; a float step in (0, 1] passes without the full check
+    n = round((t_s - axis._t_ns / NS_PER_S) / h_s)
     if n > 0:  # n steps of h_s in one call: the floats of n ``axis.step(h_s)``, checked once
-        h_ns = round(check_number("dt_s", h_s, 0.0, 1.0, lo_open=True) * NS_PER_S)
+        h_ns = round((h_s if type(h_s) is float and 0.0 < h_s <= 1.0 else
+                      check_number("dt_s", h_s, 0.0, 1.0, lo_open=True)) * NS_PER_S)
         if h_ns < 1:
             raise ValueError(f"dt_s = {h_s!r}: expected at least 1 ns")
         axis._run_until_ns(axis._t_ns + n * h_ns, h_ns)
-    rest = t_s - axis.t_s
+    rest = t_s - axis._t_ns / NS_PER_S
     if rest > 1e-12:
         axis.step(rest)
 
@@ -318,8 +320,10 @@ class Environment:
         """
         # ``surface_x_m``, ``surface_v_mps`` and ``stiffness_at_N_per_m`` inlined on one ``s``: the same
         # floats, one traverse coordinate instead of three (this runs every device step)
+        # ``a if a > 0.0 else 0.0`` is ``max(0.0, a)`` (NaN included) without the builtin call
         feed, start = self.feed_m_per_s, self.feed_start_s
-        s = feed * max(0.0, t_s - start)
+        since = t_s - start
+        s = feed * (since if since > 0.0 else 0.0)
         surface = self.surface
         p = x_m - surface.x_m(s)
         if p <= 0.0:
@@ -327,7 +331,8 @@ class Environment:
         p_dot = v_mps - (0.0 if t_s <= start or feed == 0.0 else surface.slope(s) * feed)
         k = self.stiffness_N_per_m if self.stiffness_profile is None else \
             self.stiffness_N_per_m * self.stiffness_profile.factor(s)
-        return max(0.0, k * p + self.damping_Ns_per_m * p_dot)
+        f = k * p + self.damping_Ns_per_m * p_dot
+        return f if f > 0.0 else 0.0
 
 
 class ForceAxisPlant:

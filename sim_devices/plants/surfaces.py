@@ -162,23 +162,26 @@ class ArcSurface:
         self.half_width_m = check_number("half_width_m", hw, 0.0, self.radius_m, lo_open=True,
                                    expected="at most radius_m")
 
-    def _ds(self, s_m: float) -> float:
-        ds = s_m - self.apex_s_m
-        return max(-self.half_width_m, min(self.half_width_m, ds))
-
     def x_m(self, s_m: float) -> float:
         """Surface position at ``s_m``, m."""
-        ds = self._ds(s_m)
+        # the conditionals are max/min's own choices, NaN included (max(a, b) is b if b > a else a):
+        # the same floats without the builtin calls, twice per world step (issue 18)
+        hw = self.half_width_m
+        ds = s_m - self.apex_s_m
+        ds = ds if ds < hw else hw
+        ds = ds if ds > -hw else -hw
         r = self.radius_m
+        q = r * r - ds * ds
         # R - sqrt(R^2 - ds^2) written without the cancellation near the apex
-        return self.apex_x_m + ds * ds / (r + math.sqrt(max(0.0, r * r - ds * ds)))
+        return self.apex_x_m + ds * ds / (r + math.sqrt(q if q > 0.0 else 0.0))
 
     def slope(self, s_m: float) -> float:
         """d x / d s at ``s_m``; 0 outside the bump, +-inf at the edge of a half cylinder."""
         ds = s_m - self.apex_s_m
         if abs(ds) > self.half_width_m:
             return 0.0
-        root = math.sqrt(max(0.0, self.radius_m**2 - ds * ds))
+        q = self.radius_m**2 - ds * ds
+        root = math.sqrt(q if q > 0.0 else 0.0)
         return ds / root if root > 0.0 else math.copysign(math.inf, ds)
 
 

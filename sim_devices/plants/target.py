@@ -85,10 +85,14 @@ class MovingTargetPlant:
         return self._f
 
     def _contact(self) -> float:
-        p = self.axis.x_m - self.target_x_m
+        # the axes' states read directly (``x_m``, ``v_mps``, ``target_x_m`` are these fields) and
+        # ``f if f > 0.0 else 0.0`` for ``max(0.0, f)``: the same floats, once per world step
+        axis, target = self.axis, self.target_axis
+        p = axis._x - (target._x + self.start_gap_m)
         if p <= 0.0:
             return 0.0
-        return max(0.0, self.stiffness_N_per_m * p + self.damping_Ns_per_m * (self.axis.v_mps - self.target_axis.v_mps))
+        f = self.stiffness_N_per_m * p + self.damping_Ns_per_m * (axis._v - target._v)
+        return f if f > 0.0 else 0.0
 
     def advance(self, t_s: float) -> None:
         """Integrate both axes up to ``t_s`` (their setpoints held) and evaluate the contact there."""

@@ -20,6 +20,9 @@ Decisions taken here:
   device's fast twin (``sim_devices.fast``: a plain model without the wire) instead of its wire
   twin; the plants' worlds step both through the same names. The choice travels in a context
   variable, not an argument, so no plant's ``build`` and not ``make_world`` changes for it.
+* The sensor's twin, its kind's ``sense`` and ``publish``, the component and the sign are bound once,
+  at the first sample (``_sensor_binding``), not looked up at every world step: a world's twins and
+  binding are fixed once it is built (issue 18, lockstep speed).
 """
 from __future__ import annotations
 
@@ -102,6 +105,7 @@ class WorldBase:
         self._noise_block: list[list[float]] = []  # drawn ahead, consumed in order (_next_noise)
         self._noise_at = 0
         self._shared: dict[str, Any] = {}  # what the twins of this world share (their CAN bus)
+        self._sensor: tuple[Any, Any, Any, int, float] | None = None  # _sensor_binding, bound at the first sample
 
     def _make_twins(self, offset_N_Nm: tuple[float, ...], params: dict[str, Any] | None = None) -> None:
         make = make_fast_twin if TWINS.get() == "fast" else make_twin
@@ -125,10 +129,11 @@ class WorldBase:
     def _csp_sync(axis: PositionAxis, slave: Any, t_s: float) -> None:
         """A CSP drive's exchange at ``t_s`` after its axis was integrated there: the slave's cycle
         latches the axis's position, and its newest demand becomes the axis's setpoint."""
-        slave.position_actual_m = axis.x_m
+        x = axis.x_m  # the slave's cycle does not move the axis
+        slave.position_actual_m = x
         slave.cycle(t_s)
         demand = slave.position_demand_m
-        axis.set_target(axis.x_m if demand is None else demand)
+        axis.set_target(x if demand is None else demand)
 
     @property
     def endpoints(self) -> dict[str, Any]:
@@ -141,15 +146,22 @@ class WorldBase:
             if h.service is not None:
                 h.service()
 
+    def _sensor_binding(self) -> tuple[Any, Any, Any, int, float]:
+        """(kind's ``sense``, kind's ``publish``, the sensor's twin, component, sign), bound once."""
+        if self._sensor is None:
+            h = self.twins[self.binding.sensor]
+            assert h.kinder is not None
+            self._sensor = (h.kinder.sense, h.kinder.publish, h.twin, self.binding.component, self.binding.sign)
+        return self._sensor
+
     def _sense(self, t_s: float, f_N: float) -> None:
         """One sensor sample: the contact force along the axis as the sensor's component, plus noise."""
-        h = self.twins[self.binding.sensor]
-        assert h.kinder is not None
+        sense, _, twin, component, sign = self._sensor or self._sensor_binding()
         n = self._next_noise()
         w = [n[0], n[1], n[2], 0.01 * n[3], 0.01 * n[4], 0.01 * n[5]]
-        w[self.binding.component] += self.binding.sign * f_N
+        w[component] += sign * f_N
         # in lockstep a memory map is written once per advance (advance_to): nobody reads it in between
-        h.kinder.sense(h.twin, t_s, w, publish=self.realtime)
+        sense(twin, t_s, w, publish=self.realtime)
 
     def _next_noise(self) -> Sequence[float]:
         """The next sample's six noise values, N (drawn ``NOISE_BLOCK`` samples at a time).
@@ -174,15 +186,19 @@ class WorldBase:
 
     def advance_to(self, t_s: float) -> None:
         """Run every device step whose time is <= t_s."""
-        k_end = int(math.floor(t_s / self.step_s + 1e-9))
-        stepped = self._k < k_end
-        while self._k < k_end:
-            self._k += 1
-            self._step(self._k * self.step_s)
-        if stepped and not self.realtime:
-            h = self.twins[self.binding.sensor]
-            assert h.kinder is not None
-            h.kinder.publish(h.twin)
+        h_s = self.step_s
+        k_end = int(math.floor(t_s / h_s + 1e-9))
+        k = self._k
+        if k >= k_end:
+            return
+        step = self._step
+        while k < k_end:
+            k += 1
+            self._k = k
+            step(k * h_s)
+        if not self.realtime:
+            _, publish, twin, _, _ = self._sensor or self._sensor_binding()
+            publish(twin)
 
     def _step(self, tk: float) -> None:
         raise NotImplementedError

@@ -144,13 +144,15 @@ class ForceAxisWorld(WorldBase):
         return self.plant.f_N
 
     def _step(self, tk: float) -> None:
-        self.plant.advance(tk)
-        self.slave.position_actual_m = self.plant.x_m
-        self.slave.cycle(tk)
-        demand = self.slave.position_demand_m
-        self.axis.set_target(self.plant.x_m if demand is None else demand)
+        plant, axis, slave = self.plant, self.axis, self.slave
+        plant.advance(tk)
+        x = axis.x_m  # the plant's (its axis's); the slave's cycle does not move it
+        slave.position_actual_m = x
+        slave.cycle(tk)
+        demand = slave.position_demand_m
+        axis.set_target(x if demand is None else demand)
         self.faults.step(tk, self.twins)
-        f = self.plant.f_N
+        f = plant.f_N
         self._sense(tk, f if self._bias is None else f + self._bias.offset_N(tk))
         self.t_s = tk
 
@@ -164,9 +166,12 @@ class _Traversed:
 
     def __init__(self, surface: Any, dx_m: float, traverse_m: float) -> None:
         self._s, self._dx, self._end = surface, dx_m, traverse_m
+        self._x_m, self._slope = surface.x_m, surface.slope  # bound once: called every world step
 
     def x_m(self, s_m: float) -> float:
-        return self._s.x_m(min(s_m, self._end)) + self._dx
+        end = self._end
+        # ``min(s_m, end)``'s own choice (NaN included) without the builtin call
+        return self._x_m(end if end < s_m else s_m) + self._dx
 
     def slope(self, s_m: float) -> float:
-        return self._s.slope(s_m) if s_m < self._end else 0.0
+        return self._slope(s_m) if s_m < self._end else 0.0
