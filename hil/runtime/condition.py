@@ -21,6 +21,11 @@ Decisions taken here:
   delivered), so its length in seconds is ``tare_frames`` over the slower of the sensor rate and
   the loop rate. A stale reading (the sensor sent nothing new this tick) is not counted twice.
 * The spread is the population standard deviation of the same readings, along the axis.
+* The axis component's offset is kept as a float beside ``offset`` (set wherever the dict changes:
+  a tare's end, ``revert``), so the tick subtracts it without a dict lookup; ``offset`` is written
+  only here.
+* ``is_tared`` is a plain attribute, not a property (issue 18, the lean tick): the loop reads it every
+  tick, and a property is a call each time. Only this class writes it.
 """
 from __future__ import annotations
 
@@ -40,12 +45,14 @@ class Conditioner:
         self._sign = axis.sign
         self._gravity = 0.0 if axis.tare else axis.gravity_N
         self.offset = dict.fromkeys(_COMPONENTS, 0.0)
+        self._off = 0.0  # ``offset[key]``, the axis component's offset, kept beside the dict for the tick
         self._left = 0
         self._n = 0
         self._sum = dict.fromkeys(_COMPONENTS, 0.0)
         self._sq = dict.fromkeys(_COMPONENTS, 0.0)
         self._std = dict.fromkeys(_COMPONENTS, 0.0)
-        self._tared = not axis.tare
+        #: True once a tare has completed (or the rig has none), and no tare is in progress; read only
+        self.is_tared = not axis.tare
         self._prev = dict(self.offset)
 
     # -- the tare --------------------------------------------------------------------------------
@@ -55,16 +62,12 @@ class Conditioner:
         self._left = self._n = self.axis.tare_frames
         self._sum = dict.fromkeys(_COMPONENTS, 0.0)
         self._sq = dict.fromkeys(_COMPONENTS, 0.0)
-        self._tared = False
+        self.is_tared = False
 
     def revert(self) -> None:
         """The tare just finished is refused: the offset goes back to what it was before it."""
         self.offset = dict(self._prev)
-
-    @property
-    def is_tared(self) -> bool:
-        """True once a tare has completed (or the rig has none), and no tare is in progress."""
-        return self._tared
+        self._off = self.offset[self._key]
 
     @property
     def offset_N(self) -> float:
@@ -111,5 +114,6 @@ class Conditioner:
                     mean = self._sum[k] / n
                     self.offset[k] = mean
                     self._std[k] = math.sqrt(max(0.0, self._sq[k] / n - mean * mean))
-                self._tared = True
-        return self._sign * (values[self._key] - self.offset[self._key]) - self._gravity
+                self._off = self.offset[self._key]
+                self.is_tared = True
+        return self._sign * (values[self._key] - self._off) - self._gravity

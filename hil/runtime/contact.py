@@ -6,7 +6,7 @@ a single low reading is not a loss). The hysteresis keeps noise at the threshold
 
 Decisions taken here:
 
-* Contact is judged only on a tared force: the loop (``hil.runtime.loop_faults``) skips
+* Contact is judged only on a tared force: the loop (``hil.runtime.loop``) skips
   :meth:`ContactState.update` while ``Conditioner.is_tared`` is false. Before the tare the force
   is the sensor's static offset (1.5 N on the default rig, above its 1 N threshold), and a fault
   that ends ``init`` used to have that tick judge it: a ``contact_made`` with the untared force

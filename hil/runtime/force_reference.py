@@ -4,6 +4,15 @@ fd follows the task's profile (``task.force``) in task time, which starts when t
 does; a ``set_force`` (or the safe stop's ramp to zero) replaces the rest of the profile by a
 linear ramp from fd's present value, which holds at its end until the next one. A ``set_force``
 accepted in init waits here (``pending``) and becomes the approach's ramp from zero.
+
+Decisions taken here:
+
+* Once every entry of the profile has started and finished its ramp, ``TaskConfig.fd_at`` is one
+  constant (each entry's share of its ramp is exactly 1.0, whatever the time): it is computed once,
+  at a task time ``settled_s`` a little past the last ramp's end, and used from there on instead of
+  walking the profile every tick (issue 18, the lean tick). The margin (1e-6 of the time, and 1e-6 s)
+  keeps every share at exactly 1.0 past it despite the rounding of ``t - t0``; before it ``fd_at``
+  is called as ever, with the same argument.
 """
 from __future__ import annotations
 
@@ -30,6 +39,10 @@ class ForceReference:
         self.task_t0_s = math.inf
         self.pending: tuple[float, float] | None = None
         self._manual: tuple[float, float, float, float] | None = None  # (from, to, t0, ramp) of set_force
+        end = max([e.t_s + max(e.ramp_s, 0.0) for e in task.force], default=0.0)
+        #: task time from which the profile's fd is ``settled_fd_N`` (see "Decisions taken here"), s
+        self.settled_s = end + 1e-6 * (1.0 + abs(end))
+        self.settled_fd_N = task.fd_at(self.settled_s)
 
     def task_time_s(self, t: float) -> float:
         """Task time at loop time ``t``, s; 0 before the approach."""
@@ -47,7 +60,8 @@ class ForceReference:
     def update(self, t: float) -> float:
         """fd at loop time ``t`` (the profile's, or the manual ramp's), kept as ``fd_N``; N."""
         if self._manual is None:
-            self.fd_N = self.task.fd_at(t - self.task_t0_s)
+            tau = t - self.task_t0_s
+            self.fd_N = self.settled_fd_N if tau >= self.settled_s else self.task.fd_at(tau)
         else:
             f0, f1, t0, ramp = self._manual
             a = 1.0 if ramp <= 0.0 else min(1.0, (t - t0) / ramp)

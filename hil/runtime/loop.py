@@ -30,6 +30,11 @@ Decisions taken here:
   any, the true force on hardware, the lockstep step in real time). What may change during a run
   (the mode, a held fault, a device given up, the controller switched to) is still read every
   tick, and the supervisor judges the measured state on every tick, in every mode.
+* A quiet tick makes no call it does not need (issue 18, second round): the contact state is
+  updated here and ``_contact_changed`` called only on a change; the stats window's due time is
+  compared before ``due`` is called; the controller's signals are the slot's bound callable (NaNs
+  once it failed); the recorded mode is a float kept by ``_set_mode``; the mode sets the tick tests
+  are module tuples, not tuples built per tick. The values recorded are the same floats.
 """
 from __future__ import annotations
 
@@ -63,6 +68,9 @@ from hil.wire.schema import VALID_AXIS, VALID_FT, VALID_MOTION, sample_fields
 
 INIT, APPROACH, CONTACT, RETRACT, STOPPED, FAULT, LIFT = (Mode.INIT, Mode.APPROACH, Mode.CONTACT, Mode.RETRACT,
                                                           Mode.STOPPED, Mode.FAULT, Mode.LIFT)
+#: the modes the task runs in, the modes a stop is taken in, the modes the controller steps in: tuples
+#: made once (a tuple of names in the tick is built anew each time it is evaluated)
+RUNNING, STOPPABLE, CONTROLLED = (APPROACH, CONTACT, LIFT), (INIT, APPROACH, CONTACT, LIFT), (APPROACH, CONTACT)
 #: stats are published once per this much loop time, s
 STATS_PERIOD_S = 1.0
 NAN = math.nan
@@ -127,6 +135,7 @@ class ControlLoop(FaultHandling):
         self.row = SampleRow(samples, cfg.force_axis.command_kind, self.motion, controller.signal_names)
         self.fields = self.row.fields
         self.mode = INIT
+        self._mode_f = float(INIT)  # the mode as recorded, kept by ``_set_mode`` (no conversion per tick)
         self.stop_requested = False
         self._n_signals = len(controller.signal_names)
         self._ok = self.devices.ok  # name -> the device still takes part (``hil.runtime.devices``)
@@ -151,7 +160,8 @@ class ControlLoop(FaultHandling):
         self._sensor, self._position_device, self._command_device = ax.sensor, ax.position_device, ax.device
         self._torque = ax.kind == "force"
         self._measure, self._axis_values, self._cond_force = ax.measure, ax.values, self.cond.force
-        self._push_row, self._stats_due = self.row.push, self.stats.due
+        self._push_row, self._stats, self._stats_due = self.row.push, self.stats, self.stats.due
+        self._contact_update = self.contact.update
         self._f_true = world.f_true_N if world.simulated else None  # None: recorded as NaN, as the link would
         self._after_tick = world.after_tick if world.steps else None
         self._measured_fault = self.supervisor.measured_fault
@@ -231,7 +241,7 @@ class ControlLoop(FaultHandling):
         if self.cfg.force_axis.tare:
             self.cond.begin_tare()
         self.clock.start()
-        while self.mode not in (STOPPED,) and not (self.mode == FAULT and self.faults.done(self.clock.now_s(), self.axis_ok)):
+        while self.mode != STOPPED and not (self.mode == FAULT and self.faults.done(self.clock.now_s(), self.axis_ok)):
             self.tick()
         self._publish_stats(self.clock.now_s())
         return LoopResult(self.clock.ticks, self.clock.misses, MODE_NAMES[self.mode], self.fault, self.samples.dropped)
@@ -297,16 +307,19 @@ class ControlLoop(FaultHandling):
             self.stop_requested = True
         if self.commands is not None:
             self.commands.due(t, f, x)
-        if self._task_end_s is not None and self.mode in (APPROACH, CONTACT, LIFT) and t - self.force.task_t0_s >= self._task_end_s:
+        if self._task_end_s is not None and self.mode in RUNNING and t - self.force.task_t0_s >= self._task_end_s:
             self._start_retract(t, "task done")
-        if self._lifts and self.mode in (APPROACH, CONTACT, LIFT) and not self.stop_requested:
+        if self._lifts and self.mode in RUNNING and not self.stop_requested:
             self._lift_requests(t, f, x)
-        if self.stop_requested and self.mode in (INIT, APPROACH, CONTACT, LIFT):
+        if self.stop_requested and self.mode in STOPPABLE:
             self._start_retract(t, "stop requested")
         elif self.stop_requested and self.faults.latched:
             self._release_hold(t, "stop requested")
-        if self.mode != INIT and valid & VALID_FT:  # before zeroing, the static offset would read as contact
-            self._update_contact(t, f, x)
+        # before zeroing (init, a tare running) the static offset would read as contact (issue 20)
+        if self.mode != INIT and valid & VALID_FT and self.cond.is_tared:
+            change = self._contact_update(t, f)
+            if change is not None:
+                self._contact_changed(t, change, f, x)
 
     # -- step ---------------------------------------------------------------------------------
     def _step(self, t: float, f: float, x: float) -> float:
@@ -317,7 +330,7 @@ class ControlLoop(FaultHandling):
         if mode == INIT:
             if self.cond.is_tared:
                 self._finish_tare(t, f, x)
-        elif mode in (APPROACH, CONTACT) or (mode == RETRACT and self.force.fd_N > 0.0):
+        elif mode in CONTROLLED or (mode == RETRACT and self.force.fd_N > 0.0):
             fd = self.force.update(t)
             try:
                 cmd = self.slot.step(t, f, x, fd, self.position.home_m)
@@ -354,7 +367,7 @@ class ControlLoop(FaultHandling):
     def _supervise(self, t: float, f: float, x: float, valid: int, u: float) -> float:
         sup = self.supervisor
         sensor_ok = self._ok[self._sensor]
-        x_valid = bool(valid & VALID_AXIS)
+        x_valid = (valid & VALID_AXIS) != 0
         if self.faults.latched:
             # a held fault must not hold into a new danger: any further limit releases it to the retract
             reason = sup.held_fault(f, sensor_ok, x, x_valid)
@@ -386,7 +399,7 @@ class ControlLoop(FaultHandling):
             else:
                 self.position.sent(u)
         if self.motion:
-            moving = self.mode in (INIT, APPROACH, CONTACT, LIFT) and not self.faults.hold
+            moving = self.mode in STOPPABLE and not self.faults.hold
             self.devices.write_motion(t, self.motion, self.force.task_time_s(t) if moving else None,
                                       self.supervisor.max_step_m)
         if self.mode == RETRACT and (reason := self.faults.stop_overdue(t)) is not None:
@@ -396,10 +409,17 @@ class ControlLoop(FaultHandling):
     # -- publish ------------------------------------------------------------------------------
     def _publish(self, t: float, f: float, x: float, valid: int, lateness_s: float) -> None:
         f_true = NAN if self._f_true is None else self._f_true(t)
-        base = [t, float(self.clock.ticks), f, self.force.fd_N, x, self.position.x_cmd_m, float(self.mode),
-                float(self.contact.in_contact), f_true, lateness_s * 1e6, float(valid)]
-        self._push_row(base, self._f_cmd, self._signals_or_nan(t) if self._n_signals else ())
-        if self._stats_due(t):
+        base = [t, float(self.clock.ticks), f, self.force.fd_N, x, self.position.x_cmd_m, self._mode_f,
+                1.0 if self.contact.in_contact else 0.0, f_true, lateness_s * 1e6, float(valid)]
+        signals: Sequence[float] = ()
+        if self._n_signals:
+            try:
+                signals = self.slot.signals()
+            except Exception as err:  # noqa: BLE001
+                self._controller_fault(t, err)  # the slot's signals read NaN from now on
+                signals = self.slot.signals()
+        self._push_row(base, self._f_cmd, signals)
+        if t >= self._stats.next_s and self._stats_due(t):
             self._publish_stats(t)
             if self.health is not None and (reason := self.health()) is not None:
                 self._enter_fault(t, reason, "sidecar")
@@ -417,13 +437,6 @@ class ControlLoop(FaultHandling):
             reason = self.supervisor.start_position_fault(x)
             if reason is not None:
                 self._enter_fault(t, reason, "safety", "limit", retract=False)
-
-    def _signals_or_nan(self, t: float) -> Sequence[float]:
-        try:
-            return self.slot.signals()
-        except Exception as err:  # noqa: BLE001
-            self._controller_fault(t, err)
-            return self.slot.signals()
 
     def _publish_stats(self, t: float) -> None:
         self.messages.stats(t, self.clock, self.samples.dropped, self.supervisor.clamped_ticks, MODE_NAMES[self.mode])

@@ -57,6 +57,7 @@ class FaultHandling:
     context: Callable[[], str] | None
     on_mode: Callable[[str, str], None] | None
     _f: float
+    _mode_f: float
     _stop_ramp_s: float
 
     # what the loop gives (``hil.runtime.loop.ControlLoop``)
@@ -79,10 +80,10 @@ class FaultHandling:
         self._enter_fault(t, err, "controller")
 
     # -- contact, the safe stop and faults -----------------------------------------------------
-    def _update_contact(self, t: float, f: float, x: float) -> None:
-        if not self.cond.is_tared:  # untared (a fault ended init, a tare runs): the static offset is no contact
-            return
-        change = self.contact.update(t, f)
+    def _contact_changed(self, t: float, change: str, f: float, x: float) -> None:
+        """Act on a change of ``ContactState.update`` (``"made"`` or ``"lost"``); the loop judges the
+        contact only on a tared force (untared, a fault ended init or a tare runs: the static offset is
+        no contact) and calls this only when the state changed (issue 18: no call on a quiet tick)."""
         if change == "made":
             self.position.contact_made(x)
             self.event(t, "contact_made", f=f, x=x)
@@ -158,6 +159,7 @@ class FaultHandling:
         old = self.mode
         check_transition(old, mode)
         self.mode = mode
+        self._mode_f = float(mode)
         self.event(t, "mode", mode=MODE_NAMES[mode], previous=MODE_NAMES[old], why=why)
         if self.on_mode is not None:
             try:

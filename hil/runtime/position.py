@@ -3,7 +3,7 @@
 ``x_cmd_m`` is the position commanded or held: on a position axis the command last sent, on a
 torque axis the target of the runtime's position hold (``hil.runtime.axes``), or its measured
 position while the controller drives it (a bumpless start point for a hold or a retract). It is
-written in one place (``_set``), through the named moves below; others only read it.
+written only through the named moves below; others only read it.
 
 The retract goes back to where the run started or ``safety.retract_m`` off the first contact,
 whichever is further out, never beyond ``safety.x_min_m``, at ``safety.retract_speed_m_per_s``;
@@ -12,8 +12,9 @@ a lift (``task.lifts``) goes ``task.lift_m`` back from where it was, at the same
 Decisions taken here:
 
 * ``x_cmd_m`` is a plain attribute, not a property (issue 18, the lean 10 kHz tick): the tick reads it
-  three times, and a property is a call each time. Assigning it from outside is a bug; ``_set`` is
-  the one writer.
+  three times, and a property is a call each time. Assigning it from outside is a bug; the named
+  moves below are its only writers (``sent`` and ``follow``, once a tick each, assign it directly
+  rather than through ``_set``: one call less per tick).
 
 * The retract starts from the measured position, not from the last command (issue 17, High 3): a
   position axis in contact lags its command (seed 001: 0.47 mm), so stepping back from the command
@@ -71,11 +72,11 @@ class PositionCommand:
 
     def follow(self, x_m: float) -> None:
         """A torque axis driven by its controller: the measured position is the start of a later hold."""
-        self._set(x_m)
+        self.x_cmd_m = x_m
 
     def sent(self, x_m: float) -> None:
         """A position axis took ``x_m``."""
-        self._set(x_m)
+        self.x_cmd_m = x_m
 
     def contact_made(self, x_m: float) -> None:
         """The first contact's position is kept for the retract's target."""

@@ -101,14 +101,16 @@ class StatsWindow:
 
     def __init__(self, period_s: float) -> None:
         self.period_s = period_s
-        self._next_s = period_s
+        #: loop time at or after which the next stats are due, s (read by the loop before calling
+        #: ``due``: a compare instead of a call on the ticks between two stats); read only
+        self.next_s = period_s
         self._window = (0, 0)  # (misses, deadlines) at the start of this stats period
 
     def due(self, t: float) -> bool:
         """True once per period: at the first tick at or after its end."""
-        if t < self._next_s:
+        if t < self.next_s:
             return False
-        self._next_s += self.period_s
+        self.next_s += self.period_s
         return True
 
     def missed(self, clock: Clock) -> tuple[int, int]:
