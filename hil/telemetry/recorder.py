@@ -51,6 +51,10 @@ Decisions taken here (issue 10, lockstep speed):
   (``hil.telemetry.mcap_batch.BatchAppender``: the same bytes as ``Writer.add_message`` one by one, at a
   seventh of the cost: about 1 µs a message), or one by one where the installed mcap keeps its
   writer differently.
+* ``write_samples`` encodes its rows in one :meth:`~hil.wire.schema.RowEncoder.encode_many` and
+  builds the messages' log times and sequences by comprehension and ``zip`` (issue 18 item 3). A
+  row of the wrong length still has the rows before it written; a value that cannot be written
+  as a JSON number at all (never a ring's row) now fails the whole call, none of it written.
 """
 from __future__ import annotations
 
@@ -317,33 +321,31 @@ class McapRecorder:
             raise ValueError(f"recorder {self.path} is finished: cannot write samples")
         if texts is not None and len(texts) != len(rows):
             raise ValueError(f"write_samples got {len(texts)} texts for {len(rows)} rows")
-        channel = self._tele
-        seq = self._seq
-        t = None
-        batch: list[tuple[int, int, bytes]] = []
-        try:
-            for k, row in enumerate(rows):
-                if len(row) != self._n:
-                    raise ValueError(f"sample row has {len(row)} values, expected {self._n} "
-                                     f"({', '.join(self.fields)})")
-                t = row[0]
-                log_time = t0_ns + round(t * 1e9)
-                seq += 1
-                data = (self._rows.encode(row) if texts is None
-                        else self._rows.encode_texts(texts[k]))
-                batch.append((log_time, seq, data))
-        finally:
+        n = self._n
+        bad = None
+        if len(rows) and set(map(len, rows)) != {n}:
             # the rows before a bad one are written, as when they went in one by one
-            if self._batch is not None:
-                self._batch.add(channel, batch)
-            else:
-                add = self._writer.add_message
-                for log_time, s, data in batch:
-                    add(channel, log_time, data, log_time, s)
-            self.samples_written += seq - self._seq
-            self._seq = seq
-        if t is None:
+            bad = next(k for k, row in enumerate(rows) if len(row) != n)
+            bad_len, rows = len(rows[bad]), rows[:bad]
+            texts = None if texts is None else texts[:bad]
+        datas = (self._rows.encode_many(rows) if texts is None
+                 else [self._rows.encode_texts(x) for x in texts])
+        seq = self._seq
+        batch = list(zip([t0_ns + round(row[0] * 1e9) for row in rows], range(seq + 1, seq + 1 + len(rows)),
+                         datas))
+        if self._batch is not None:
+            self._batch.add(self._tele, batch)
+        else:
+            add, channel = self._writer.add_message, self._tele
+            for log_time, s, data in batch:
+                add(channel, log_time, data, log_time, s)
+        self.samples_written += len(batch)
+        self._seq = seq + len(batch)
+        if bad is not None:
+            raise ValueError(f"sample row has {bad_len} values, expected {n} ({', '.join(self.fields)})")
+        if len(rows) == 0:
             return
+        t = rows[-1][0]
         if self._flush_at_s is None:
             self._flush_at_s = t + FLUSH_PERIOD_S
         elif t >= self._flush_at_s:

@@ -26,7 +26,11 @@ Decisions taken here:
   beside the description, so one module says both what a row holds and how its bytes look.
 * A sample's JSON is one orjson dump of the row, split at its commas and put into a per-run
   ``%`` template of the keys (about 1.5 µs a row, a third of ``repr`` per value); messages and
-  events stay on ``json`` (a handful a second).
+  events stay on ``json`` (a handful a second). The recorder encodes a drain's rows at once
+  (:meth:`RowEncoder.encode_many`: one dump and one split per batch, the brackets and the integer
+  fields' ``.0`` cut a column at a time by ``bytes.removesuffix`` over ``map``, so no Python
+  bytecode runs per value; issue 18 item 3, 51 -> 46 k instructions a row recorded). An orjson
+  dump of a dict per row was tried and cost more (building the dict is dearer than the split).
 * ``tick``, ``mode``, ``contact`` and ``valid`` (:data:`INTEGER_FIELDS`) are whole numbers in a
   float64 row; :class:`RowEncoder` writes them as JSON integers (``"tick":12``; orjson's
   ``12.0`` with its ``.0`` cut, so a non-integral value, never expected, would still be written
@@ -46,6 +50,7 @@ import math
 import types
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from itertools import repeat
 from typing import Any
 
 TELEMETRY_TOPIC = "/telemetry"
@@ -401,12 +406,37 @@ class RowEncoder:
 
     def encode(self, row: Sequence[float]) -> bytes:
         """One row's JSON bytes."""
-        values = _number_bytes(self._dumps, row)
+        return self.encode_many((row,))[0]
+
+    def encode_many(self, rows: Sequence[Sequence[float]]) -> list[bytes]:
+        """The JSON bytes of each row, the same as :meth:`encode` of each.
+
+        One orjson dump and one split for the whole batch, and the integer fields' ``.0`` cut a
+        column at a time: the per-row work left is one slice and one ``%`` format.
+
+        Raises:
+            ValueError: if a row does not have one value per field.
+        """
+        n = len(self.fields)
+        if len(rows) == 0:  # len: a numpy array of rows has no truth value
+            return []
+        try:
+            text = self._dumps(rows)
+        except TypeError:  # a value orjson does not take as it is (a numpy scalar): as floats
+            text = self._dumps([[float(v) for v in row] for row in rows])
+        if set(map(len, rows)) != {n}:
+            bad = next(len(row) for row in rows if len(row) != n)
+            raise ValueError(f"sample row has {bad} values, expected {n} ({', '.join(self.fields)})")
+        # "[[a,b],[c,d]]" -> a, b], [c, d: no value's text holds a comma or a bracket, so the
+        # first and last columns' brackets are the rows' own; the cuts are C calls per column
+        values = text[2:-2].split(b",")
+        values[0::n] = map(bytes.removeprefix, values[0::n], repeat(b"["))
+        values[n - 1::n] = map(bytes.removesuffix, values[n - 1::n], repeat(b"]"))
         for i in self._ints:
-            v = values[i]
-            if v.endswith(b".0"):
-                values[i] = v[:-2]
-        return self._bytes_template % tuple(values)
+            values[i::n] = map(bytes.removesuffix, values[i::n], repeat(b".0"))
+        flat = tuple(values)
+        template = self._bytes_template
+        return [template % flat[k:k + n] for k in range(0, len(flat), n)]
 
     def encode_texts(self, texts: Sequence[str]) -> bytes:
         """One row's JSON bytes from its :func:`number_texts`, already computed (the same bytes)."""
