@@ -29,9 +29,9 @@ NODE = 2
 class Pair:
     """Twin and driver on one virtual channel, stepped one lockstep period at a time."""
 
-    def __init__(self) -> None:
+    def __init__(self, **twin_settings: Any) -> None:
         self.channel = f"test-{uuid.uuid4().hex}"
-        self.twin = Cia402CanTwin(can.Bus(interface="virtual", channel=self.channel), node_id=NODE)
+        self.twin = Cia402CanTwin(can.Bus(interface="virtual", channel=self.channel), node_id=NODE, **twin_settings)
         settings = Cia402CanDriver.Settings(
             mode="csp", node_id=NODE, counts_per_m=self.twin.counts_per_m, rated_torque_Nm=self.twin.rated_torque_Nm,
             max_torque_Nm=2 * self.twin.rated_torque_Nm, heartbeat_ms=50, sync_period_s=PERIOD_S,

@@ -227,10 +227,12 @@ class XyTableWorld(WorldBase):
         sc = self.scenario
         # the tool rides on the carriage: the load side (the motor side too with a rigid belt)
         motor = self.x.motor
-        p = motor.load_position_m - self.surface_x_m()
+        # surface_x_m's sum in its order, with the feed's position read once (twice a world step)
+        y_m = self.y.position_m
+        p = motor.load_position_m - (self._x0 + sc.start_gap_m + self.surface.x_m(y_m) - self._s0)
         if p <= 0.0:
             return 0.0
-        p_dot = motor.load_velocity_m_per_s - self.surface.slope(self.y.position_m) * self.y.velocity_m_per_s
+        p_dot = motor.load_velocity_m_per_s - self.surface.slope(y_m) * self.y.velocity_m_per_s
         return max(0.0, sc.stiffness_N_per_m * p + sc.damping_Ns_per_m * p_dot)
 
     def _step(self, tk: float) -> None:

@@ -37,6 +37,8 @@ class PdoExchange:
     _cw: int
     _target_counts: int
     _target_permille: int
+    _event_table: tuple[BoundPdo, ...] | None = None  # the TPDO table _event_tpdos was picked from
+    _event_tpdos: tuple[BoundPdo, ...] = ()
 
     _after_device: Callable[[], None]  # Cia402CanTwin's methods
     _check_following: Callable[[], None]
@@ -94,9 +96,13 @@ class PdoExchange:
         self.device.mode_selected = mode in MODE_NUMBERS.values()  # statusword bit 12 (cia402_machine)
 
     def _send_event_tpdos(self) -> None:
-        for pdo in self._od.pdo_table(cop.OBJ_TPDO_COMM, cop.OBJ_TPDO_MAP):
-            if pdo.trans not in EVENT_TYPES:
-                continue
+        # every world step: the event-driven ones are picked out once per bound table (a table is
+        # rebuilt, a new object, after any change of the PDO configuration)
+        table = self._od.pdo_table(cop.OBJ_TPDO_COMM, cop.OBJ_TPDO_MAP)
+        if table is not self._event_table:
+            self._event_table = table
+            self._event_tpdos = tuple(pdo for pdo in table if pdo.trans in EVENT_TYPES)
+        for pdo in self._event_tpdos:
             payload = pdo.encode([self._value(i, s) for i, s, _b in pdo.entries])
             if self._events.due(pdo.number, payload, self._t_s, event_timer_ms=pdo.event_timer_ms,
                                 inhibit_100us=pdo.inhibit_100us):

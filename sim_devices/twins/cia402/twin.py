@@ -50,6 +50,8 @@ Decisions taken here (the twin's, not the standard's):
   error-reset EMCY 0x0000. Following error (CSP): |target - actual| > 0x6065 at a SYNC faults
   with 0x8611 (0xFFFFFFFF switches it off).
 * The plant, the position loop and the torque limit: ``sim_devices.twins.cia402.drive_control``.
+  Its substep (``DriveControl.hold``) is made again only when the state, mode, targets or 0x6072
+  change, else reused from the world step before (issue 18; ``tests/test_cia402_twin_hold_reuse.py``).
 """
 from __future__ import annotations
 
@@ -210,6 +212,8 @@ class Cia402CanTwin(SimControls, PdoExchange):
         self._hb_stopped = False
         self._forced_aborts: dict[tuple[int, int], int] = {}
         self._reported = (self.device.state, 0)
+        self._hold_key: tuple[Any, ...] | None = None  # what _plant_substep's substep holds
+        self._hold: Callable[[float, float], None] | None = None
         self.emcy_sent: list[int] = []
         self._boot()
 
@@ -251,7 +255,9 @@ class Cia402CanTwin(SimControls, PdoExchange):
                 dt = min(h, t_s - self._t_s)
                 substep(dt, force_N)
                 self._t_s += dt
-                self._heartbeats()
+                # _heartbeats' own test first: a heartbeat falls due once in many substeps
+                if self._hb_next_s is not None and self._t_s >= self._hb_next_s - 1e-12:
+                    self._heartbeats()
         self._t_s = max(self._t_s, t_s)
         if self._nmt == cop.HB_OPERATIONAL:
             self._send_event_tpdos()
@@ -358,11 +364,18 @@ class Cia402CanTwin(SimControls, PdoExchange):
             self._fault(FAULT_FOLLOWING_ERROR)
 
     def _plant_substep(self) -> Callable[[float, float], None]:
-        # between two services nothing the drive control reads can change (DriveControl.hold)
-        limit = self._od.stored(p402.OBJ_MAX_TORQUE, 0) * self._permille_Nm
-        return self._control.hold(self.device, csp=self._mode == _MODE_NUMBERS["csp"],
-                                  cst=self._mode == _MODE_NUMBERS["cst"], target_counts=self._target_counts,
-                                  target_permille=self._target_permille, limit_Nm=limit)
+        # between two services nothing the drive control reads can change (DriveControl.hold); what
+        # it holds is the state (follows, quick stop, power on), the mode, the targets and 0x6072, so
+        # while those stay the same from one world step to the next the substep made is reused
+        raw_limit = self._od.stored(p402.OBJ_MAX_TORQUE, 0)
+        key = (self.device.state, self._mode, self._target_counts, self._target_permille, raw_limit)
+        if key != self._hold_key:
+            self._hold_key = key
+            self._hold = self._control.hold(self.device, csp=self._mode == _MODE_NUMBERS["csp"],
+                                            cst=self._mode == _MODE_NUMBERS["cst"], target_counts=self._target_counts,
+                                            target_permille=self._target_permille,
+                                            limit_Nm=raw_limit * self._permille_Nm)
+        return self._hold
 
     # ----- the object dictionary -----
 

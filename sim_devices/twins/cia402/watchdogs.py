@@ -88,14 +88,35 @@ class MasterWatchdog:
     @property
     def sync_window_s(self) -> float:
         """No SYNC for this long, with 0x1006 set, is a lost master, s (module docstring)."""
-        return max(self.sync_timeout_s, SYNC_LOSS_PERIODS * self.cycle_us * 1e-6)
+        return self._sync_window_s
+
+    @property
+    def cycle_us(self) -> int:
+        """0x1006 as written, µs (0: SYNC not monitored)."""
+        return self._cycle_us
+
+    @cycle_us.setter
+    def cycle_us(self, value: int) -> None:
+        # the window is formed at each write of its terms, not at every world step's check
+        self._cycle_us = value
+        self._sync_window_s = max(self._sync_timeout_s, SYNC_LOSS_PERIODS * value * 1e-6)
+
+    @property
+    def sync_timeout_s(self) -> float:
+        """The SYNC window's floor, s."""
+        return self._sync_timeout_s
+
+    @sync_timeout_s.setter
+    def sync_timeout_s(self, value: float) -> None:
+        self._sync_timeout_s = value
+        self._sync_window_s = max(value, SYNC_LOSS_PERIODS * getattr(self, "_cycle_us", 0) * 1e-6)
 
     def check(self, t_s: float) -> str | None:
         """A new loss at ``t_s`` (its reason, once), or None."""
         if self.lost is not None:
             return None
         why = None
-        if self.cycle_us and self._last_sync_s is not None and t_s - self._last_sync_s > self.sync_window_s:
+        if self.cycle_us and self._last_sync_s is not None and t_s - self._last_sync_s > self._sync_window_s:
             why = f"no SYNC for {t_s - self._last_sync_s:.3f} s (> {self.sync_window_s:g} s, 0x1006 = {self.cycle_us} µs)"
         elif self.consumer_s and self._last_hb_s is not None and t_s - self._last_hb_s > self.consumer_s:
             why = (f"no heartbeat of node {self.producer} for {t_s - self._last_hb_s:.3f} s "

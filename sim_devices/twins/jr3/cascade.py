@@ -42,6 +42,28 @@ def filter_takes(k0: int, n: int) -> tuple[tuple[int, ...], ...]:
     return tuple(out)
 
 
+@functools.lru_cache(maxsize=1024)
+def held_plan(k0: int, n: int) -> tuple[tuple[tuple[float, float, int], ...], tuple[tuple[tuple[float, int], ...], ...]]:
+    """``filter_takes(k0, n)`` as the twin's held-load path walks it (``n`` <= CHUNK): filter 2's
+    samples as (c^i, c^(j+1), j) (its own power, filter 1's power at the sample it takes, the
+    sample), and for each filter after it its samples as (c^i, j); built once per pattern, so no
+    world step zips them again."""
+    takes = filter_takes(k0, n)
+    first = tuple((POW[i], POW[j], j) for i, j in enumerate(takes[0])) if takes else ()
+    return first, tuple(tuple(zip(POW, take)) for take in takes[1:])
+
+
+def held_sums(x: float, n: int) -> list[float]:
+    """alpha * acc_k for k = 1..n of ``lowpass``'s closed form on ``n`` (<= CHUNK) samples of one
+    input ``x``: acc_k = acc_(k-1) + x / c^k from 0.0, summed in order, as ``lowpass`` forms them
+    (the twin's held-load path looks them up per x: they depend on x alone)."""
+    acc, out = 0.0, []
+    for c in POW[:n]:
+        acc += x / c
+        out.append(ALPHA * acc)
+    return out
+
+
 def lowpass(y0: float, x: list[float]) -> list[float]:
     """The first-order filter y_k = y_(k-1) + alpha (x_k - y_(k-1)) over ``x``, from ``y0``.
 
@@ -62,4 +84,4 @@ def lowpass(y0: float, x: list[float]) -> list[float]:
     return out
 
 
-__all__ = ["ALPHA", "CHUNK", "POW", "ROUND", "TAKES_PERIOD", "filter_takes", "lowpass"]
+__all__ = ["ALPHA", "CHUNK", "POW", "ROUND", "TAKES_PERIOD", "filter_takes", "held_plan", "held_sums", "lowpass"]

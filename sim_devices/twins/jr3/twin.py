@@ -45,6 +45,11 @@ watchdog and sensor-change bits. Decisions where the documents are silent:
   would round differently and change recorded bytes. With the twin's own noise off (as worlds
   use it: they add theirs to the wrench) the load is held over a call, so one raw count serves
   all its samples and no random numbers are drawn (the generator serves only that noise).
+* Cheaper held-load steps (issue 18, seed 000; ``tests/test_jr3_twin_fast_paths.py`` holds them to
+  the numpy forms' words): filter 1's alpha * running sums depend on the input alone and are looked
+  up per input (``cascade.held_sums``, at most ``_HELD_SUMS_MAX`` kept per step length); only the
+  filter-1 outputs filter 2 takes, and the last, are formed; the publish packs each block with
+  one ``struct`` (zero words as padding, a slot as its word in a signed 32-bit integer).
 """
 from __future__ import annotations
 
@@ -58,7 +63,23 @@ from collections.abc import Sequence
 import numpy as np
 
 from drivers.jr3 import protocol as p
-from sim_devices.twins.jr3.cascade import ALPHA, CHUNK, POW, ROUND, TAKES_PERIOD, filter_takes, lowpass
+from sim_devices.twins.jr3.cascade import (
+    ALPHA,
+    CHUNK,
+    POW,
+    ROUND,
+    TAKES_PERIOD,
+    filter_takes,
+    held_plan,
+    held_sums,
+    lowpass,
+)
+from sim_devices.twins.jr3.words import COUNT_BLOCK as _COUNT_BLOCK
+from sim_devices.twins.jr3.words import FILTER_BLOCK as _FILTER_BLOCK
+from sim_devices.twins.jr3.words import RAW_BLOCK as _RAW_BLOCK
+from sim_devices.twins.jr3.words import six as _six
+from sim_devices.twins.jr3.words import slot as _slot
+from sim_devices.twins.jr3.words import slots as _slots
 
 SAMPLE_RATE_HZ = 8000.0
 MAX_FULL_SCALE_N_NM = (200.0, 200.0, 400.0, 12.0, 12.0, 12.0)
@@ -82,6 +103,9 @@ _UNIT = (1.0, 1.0, 1.0, 0.1, 0.1, 0.1)
 _SAT = float(p.sat_value(ADC_BITS))
 _CPFS = p.COUNTS_PER_FULL_SCALE
 _NEAR_SAT = p.NEAR_SAT_DEFAULT
+_HELD_SUMS_MAX = 4096
+"""Held inputs whose running sums a twin keeps per segment length (then it starts afresh: the
+world's inputs are a few counts of noise around the load, so a few hundred are in use at a time)."""
 
 
 class Jr3Twin:
@@ -143,7 +167,8 @@ class Jr3Twin:
         self._saturate: set[int] = set()
         self._crc_bad_until = -1  # sample until which cal_crc_bad shows
         self._busy_until = -1  # sample until which system_busy shows
-        self._raw = [0] * 6
+        self._raw = [0.0] * 6  # the last sample's raw counts (integral floats)
+        self._held_sums: dict[int, dict[float, list[float]]] = {}  # n -> x -> held_sums(x, n)
         self.sim_commands: list[int] = []
         self._write_static()
         self._write_dynamic()
@@ -209,7 +234,10 @@ class Jr3Twin:
             self._t_s = self._k / SAMPLE_RATE_HZ
             return
         self._take_command()
-        self._run(n)
+        if self._pending is None:  # no command completes in between: one segment (_run's first case)
+            self._segment(n)
+        else:
+            self._run(n)
         self._t_s = self._k / SAMPLE_RATE_HZ
         if publish:
             self._write_dynamic()
@@ -284,8 +312,18 @@ class Jr3Twin:
             counts[m - 1] = (counts[m - 1] + len(take)) & 0xFFFF
         f, ratio, offsets, mfs, saturate = self._filt, self._ratio, self._offsets, self._max_fs_f, self._saturate
         alpha, pw, chunk = ALPHA, POW, CHUNK
-        f0, f1 = f[0], f[1]
+        f0, f1, f2 = f[0], f[1], f[2]
+        held = noise is None and n <= chunk
+        sums = self._held_sums.get(n) if held else None
+        if held and (sums is None or len(sums) > _HELD_SUMS_MAX):
+            sums = self._held_sums[n] = {}
+        # held: filter 2 is formed with filter 1, then filters 3..6 (below); else filters 2..6 on lists
+        take2, plan = held_plan(k0 % TAKES_PERIOD, n) if held else ((), ())
+        f_loop = f[3:] if held else f[2:]
+        last = n - 1
+        c_last = pw[last] if held else 0.0
         sat_bits = warnings = 0
+        raws = self._raw
         for a, (w, b, unit) in enumerate(zip(self._wrench, self._bias, _UNIT)):
             if noise is None:  # the load is held over the segment: one raw count for all its samples
                 # np.rint then np.clip, on floats without builtin calls: clipping first to the
@@ -300,32 +338,50 @@ class Jr3Twin:
                 x = ((32767.0 if q > 32767.0 else -32768.0 if q < -32768.0 else q) + ROUND) - ROUND
                 seq = None
             else:
-                raws = [sat if a in saturate else min(max(float(round((w + b + row[a]) / unit * _CPFS / mfs[a])), -sat), sat)
-                        for row in noise]
-                raw = raws[-1]
-                seq = [float(min(max(round(r * ratio[a] - offsets[a]), -0x8000), 0x7FFF)) for r in raws]
+                seq_raw = [sat if a in saturate else min(max(float(round((w + b + row[a]) / unit * _CPFS / mfs[a])), -sat), sat)
+                           for row in noise]
+                raw = seq_raw[-1]
+                seq = [float(min(max(round(r * ratio[a] - offsets[a]), -0x8000), 0x7FFF)) for r in seq_raw]
                 x = seq[-1]
-            self._raw[a] = int(raw)
-            if abs(raw) >= sat:
-                sat_bits |= 1 << a
-            if abs(raw) >= _NEAR_SAT:
+            raws[a] = raw  # a float count: the publish makes it an int
+            if raw >= _NEAR_SAT or raw <= -_NEAR_SAT:  # abs(raw) >= near-sat (< sat) without the builtin
                 warnings |= 1 << a
+                if raw >= sat or raw <= -sat:
+                    sat_bits |= 1 << a
             f0[a] = x
             # filter 1, on every sample
-            y0 = y = f1[a]
-            out: list[float] = []
-            if seq is None and n <= chunk:
-                acc = 0.0
-                for c in pw[:n]:
-                    acc += x / c
+            y1 = f1[a]
+            if sums is not None:
+                # alpha * running sums of a held x, looked up (module docstring); filter 1's outputs
+                # formed only where filter 2 takes them, and the last (nothing read the others)
+                sx = sums.get(x)
+                if sx is None:
+                    sx = sums[x] = held_sums(x, n)
+                f1[a] = c_last * (y1 + sx[last])
+                if not take2:
+                    continue
+                y0 = y = f2[a]
+                acc, out = 0.0, []
+                for c, c1, j in take2:
+                    acc += c1 * (y1 + sx[j]) / c
                     y = c * (y0 + alpha * acc)
                     out.append(y)
-            else:
-                out = lowpass(y0, [x] * n if seq is None else seq)
-                y = out[-1]
-            f1[a] = y
-            # filters 2..6 on the samples each runs on
-            for fm, take in zip(f[2:], takes):
+                f2[a] = y
+                # filters 3..6 on what each takes of the filter before (filter 3 every other step)
+                for fm, pairs in zip(f_loop, plan):
+                    y0 = y = fm[a]
+                    acc, new = 0.0, []
+                    for c, j in pairs:
+                        acc += out[j] / c
+                        y = c * (y0 + alpha * acc)
+                        new.append(y)
+                    out = new
+                    fm[a] = y
+                continue
+            out = lowpass(y1, [x] * n if seq is None else seq)
+            f1[a] = out[-1]
+            # the next filters, each on the samples it takes of the filter before
+            for fm, take in zip(f_loop, takes):
                 y0 = y = fm[a]
                 if len(take) <= chunk:
                     acc, new = 0.0, []
@@ -401,46 +457,30 @@ class Jr3Twin:
         s(p.NEAR_SAT_VALUE, (p.NEAR_SAT_DEFAULT, p.to_s16(p.sat_value(ADC_BITS))))
         s(p.EEPROM_VER_NO, (1, SOFTWARE_VER_NO, 45, 2024, SERIAL_NO, MODEL_NO, 120, 2024, 1, ADC_BITS, 0x3F, 0))
 
+    def _error_word(self) -> int:
+        """The errors word the receiver shows at this step (watchdog, saturation, busy, CRC)."""
+        k, errors = self._k, self._errors | self._watchdog | (0 if self._watchdog else self._sat_bits)
+        if k < self._busy_until:
+            errors |= p.SYSTEM_BUSY
+        return errors | p.CAL_CRC_BAD if k < self._crc_bad_until else errors
+
     def _write_dynamic(self) -> None:
         if self._mm is None:
             return
         k = self._k
-        errors = self._errors | self._watchdog | (0 if self._watchdog else self._sat_bits)
-        if k < self._busy_until:
-            errors |= p.SYSTEM_BUSY
-        if k < self._crc_bad_until:
-            errors |= p.CAL_CRC_BAD
+        errors = self._error_word()
         raw_time = _slot(round(k * 1e6 / SAMPLE_RATE_HZ) & 0xFFFF)
-        # each block rewritten whole through views of the slots (a few numpy assignments): an array
-        # per block and then ``_slots`` cost about twice as much, once per lockstep tick
-        rv = self._raw_slots
-        rv[:, 0] = raw_time
-        rv[:, 2:] = 0
-        rv[7:, 1] = 0
-        rv[0, 1] = 10000  # channel 0: excitation voltage (a fixed reading)
-        rv[1:7, 1] = [_slot(v) for v in self._raw]
-        # full_scale[] and offsets[] are not rewritten here: they are the host's parameters
-        w = np.clip(np.rint(np.array(self._filt)), -0x8000, 0x7FFF).astype(np.int64) & 0xFFFF
-        fv = self._filter_slots
-        fv[:, :6] = w | np.where(w & 0x8000, 0xFFFF0000, 0)
-        fv[:, 6:] = 0
-        self._slots[p.COUNT1:p.COUNT1 + 10] = [_slot(v) for v in (*self._counts, 0, self._count_x, self._warnings, errors)]
+        # each block packed by one struct (module docstring): numpy on these 6 x 7 values cost a
+        # lockstep tick ~60k instructions more
+        mm, t, r = self._mm, raw_time, self._raw
+        _RAW_BLOCK.pack_into(mm, p.RAW_CHANNELS * p.BYTES_PER_WORD, t, 10000, t, int(r[0]), t, int(r[1]), t,
+                             int(r[2]), t, int(r[3]), t, int(r[4]), t, int(r[5]), t, t, t, t, t, t, t, t, t)
+        # full_scale[] and offsets[] are not rewritten here: they are the host's parameters.
+        # np.rint then np.clip to s16 as before: clipping first to the integral bounds gives the
+        # same, and the 1.5 * 2^52 trick rounds ties to even as rint does
+        _FILTER_BLOCK.pack_into(mm, p.FILTER0 * p.BYTES_PER_WORD, *[
+            int(((32767.0 if v > 32767.0 else -32768.0 if v < -32768.0 else v) + ROUND) - ROUND)
+            for row in self._filt for v in row])
+        _COUNT_BLOCK.pack_into(mm, p.COUNT1 * p.BYTES_PER_WORD, *[
+            (w - 0x10000 if w & 0x8000 else w) for w in (*self._counts, 0, self._count_x, self._warnings, errors & 0xFFFF)])
 
-def _slots(values: Sequence[int] | np.ndarray) -> np.ndarray:
-    """Words (int or float counts) as PCI slots, as ``_slot`` does one."""
-    w = np.asarray(values).astype(np.int64) & 0xFFFF
-    return (w | np.where(w & 0x8000, 0xFFFF0000, 0)).astype(np.uint32)
-
-
-def _slot(value: int) -> int:
-    """A word as its PCI slot: the low half the word, the upper half its sign extension."""
-    w = value & 0xFFFF
-    return w | 0xFFFF0000 if w & 0x8000 else w
-
-
-def _six(values: Sequence[float], name: str, lo: float | None = None) -> tuple[float, ...]:
-    out = tuple(float(v) for v in values)
-    if len(out) != 6 or not all(math.isfinite(v) and (lo is None or v >= lo) for v in out):
-        bound = f" >= {lo}" if lo is not None else ""
-        raise ValueError(f"JR3 twin {name} = {tuple(values)!r}: expected six finite numbers{bound} (N, N*m)")
-    return out
