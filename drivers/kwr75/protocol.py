@@ -58,8 +58,15 @@ OVERLOAD_FACTOR = 3.0
 """The manual's overload rating, 300 % of the range; beyond it a value cannot be real."""
 
 _PAYLOAD = struct.Struct("<6f")
-_FRAME = struct.Struct("<BB6f2s")  # code, ID, payload, terminator: FRAME_LEN bytes
-_FRAME_FIELDS = struct.Struct("<BB6fBB")  # the same, every byte a field (FrameParser._feed_aligned)
+FRAME_STRUCT = struct.Struct("<BB6f2s")
+"""One frame as one pack: code, ID byte, Fx Fy Fz Mx My Mz (float32), terminator. ``encode_frame``
+without its checks, for a sender that knows its code and six values (the twin, 1000 frames a second)."""
+# the same frame as three words and six values (FrameParser._feed_aligned): code and ID
+# byte as one little-endian uint16, the terminator as another, so a frame's markers are two compares
+_FRAME_WORDS = struct.Struct("<H6fH")
+_HEAD_STREAM = CODE_STREAM | ID_BYTE << 8
+_HEAD_ONCE = CODE_ONCE | ID_BYTE << 8
+_TERM_WORD = int.from_bytes(TERMINATOR, "little")
 _FRAME_CODES = (CODE_STREAM, CODE_ONCE)
 _CR = TERMINATOR[0]
 _LF = TERMINATOR[1]
@@ -155,7 +162,7 @@ def encode_frame(wrench_kgf: Sequence[float], code: int = CODE_STREAM) -> bytes:
         raise ValueError(f"KWR75 wrench has {len(wrench_kgf)} values: expected 6 (Fx Fy Fz Mx My Mz)")
     try:
         # the whole frame in one pack: a twin sends 1000 a second
-        return _FRAME.pack(code, ID_BYTE, *wrench_kgf, TERMINATOR)
+        return FRAME_STRUCT.pack(code, ID_BYTE, *wrench_kgf, TERMINATOR)
     except (OverflowError, struct.error) as err:
         raise ValueError(f"KWR75 wrench {tuple(wrench_kgf)!r} cannot be packed as float32: {err}") from err
 
@@ -210,7 +217,7 @@ class FrameParser:
         last_code: code byte of the last accepted frame (0x48 or 0x49), 0 before the first.
     """
 
-    __slots__ = ("_buf", "_limits", "frames_ok", "garbage_bytes", "corrupt_frames", "bytes_in", "last_code")
+    __slots__ = ("_buf", "_bounds", "frames_ok", "garbage_bytes", "corrupt_frames", "bytes_in", "last_code")
 
     def __init__(self, model: str = "B") -> None:
         """Create a parser that rejects values beyond the given model's overload.
@@ -221,7 +228,8 @@ class FrameParser:
         Raises:
             ValueError: for an unknown model.
         """
-        self._limits = overload_limits_kgf(model)
+        # each axis's (-limit, limit), negated once here rather than twice a frame
+        self._bounds = tuple(b for lim in overload_limits_kgf(model) for b in (-lim, lim))
         self._buf = bytearray()
         self.frames_ok = 0
         self.garbage_bytes = 0
@@ -249,7 +257,7 @@ class FrameParser:
             Mx My Mz in kgf*m.
         """
         buf = self._buf
-        if not buf and len(chunk) % FRAME_LEN == 0 and chunk:
+        if not buf and chunk and not len(chunk) % FRAME_LEN:
             aligned = self._feed_aligned(chunk)
             if aligned is not None:
                 return aligned
@@ -257,7 +265,7 @@ class FrameParser:
         self.bytes_in += len(chunk)
         n = len(buf)
         out: list[tuple[float, ...]] = []
-        l0, l1, l2, l3, l4, l5 = self._limits
+        n0, l0, n1, l1, n2, l2, n3, l3, n4, l4, n5, l5 = self._bounds
         unpack_from = _PAYLOAD.unpack_from
         i = 0
         # Bytes before `done` already count as a frame or corrupt frame: skipping back over
@@ -269,8 +277,8 @@ class FrameParser:
                 v = unpack_from(buf, i + 2)
                 fx, fy, fz, mx, my, mz = v
                 # NaN fails every comparison, so this also rejects non-finite values.
-                if (-l0 <= fx <= l0 and -l1 <= fy <= l1 and -l2 <= fz <= l2
-                        and -l3 <= mx <= l3 and -l4 <= my <= l4 and -l5 <= mz <= l5):
+                if (n0 <= fx <= l0 and n1 <= fy <= l1 and n2 <= fz <= l2
+                        and n3 <= mx <= l3 and n4 <= my <= l4 and n5 <= mz <= l5):
                     out.append(v)
                     self.last_code = buf[i]
                     i += FRAME_LEN
@@ -296,21 +304,22 @@ class FrameParser:
         counted) when any frame is not so: ``feed`` then takes the chunk byte by byte.
 
         This is the stream of a healthy sensor read every tick; ``feed``'s own loop costs about
-        twice as much per frame.
+        twice as much per frame. It stays a method of its own (one call more per tick) because
+        tests/test_perf_lockstep.py turns it off in a subclass to compare against the loop.
         """
-        l0, l1, l2, l3, l4, l5 = self._limits
+        n0, l0, n1, l1, n2, l2, n3, l3, n4, l4, n5, l5 = self._bounds
         out: list[tuple[float, ...]] = []
-        code = 0
-        for code, ident, fx, fy, fz, mx, my, mz, cr, lf in _FRAME_FIELDS.iter_unpack(chunk):
+        head = 0
+        for head, fx, fy, fz, mx, my, mz, term in _FRAME_WORDS.iter_unpack(chunk):
             # NaN fails every comparison, so this also rejects non-finite values.
-            if not (ident == ID_BYTE and (code == CODE_STREAM or code == CODE_ONCE) and cr == _CR and lf == _LF
-                    and -l0 <= fx <= l0 and -l1 <= fy <= l1 and -l2 <= fz <= l2
-                    and -l3 <= mx <= l3 and -l4 <= my <= l4 and -l5 <= mz <= l5):
+            if not ((head == _HEAD_STREAM or head == _HEAD_ONCE) and term == _TERM_WORD
+                    and n0 <= fx <= l0 and n1 <= fy <= l1 and n2 <= fz <= l2
+                    and n3 <= mx <= l3 and n4 <= my <= l4 and n5 <= mz <= l5):
                 return None
             out.append((fx, fy, fz, mx, my, mz))
         self.bytes_in += len(chunk)
         self.frames_ok += len(out)
-        self.last_code = code
+        self.last_code = head & 0xFF
         return out
 
     def _next_start(self, pos: int) -> int:

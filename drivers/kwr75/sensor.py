@@ -23,6 +23,7 @@ MAX_READ_BYTES = 65536
 URL_FORMS = ("serial:///dev/ttyUSB0?baudrate=460800, a plain device path such as /dev/ttyUSB0, or a pyserial URL "
              "(loop://, socket://host:port, spy://..., rfc2217://host:port)")
 _URL_OPTIONS = ("baudrate",)
+_KGF_TO_N = protocol.KGF_TO_N  # bound once: poll runs every tick
 
 Wrench = tuple[float, float, float, float, float, float]
 
@@ -225,7 +226,8 @@ class Kwr75Driver:
             chunk = t.read(MAX_READ_BYTES) if waiting > 0 else b""
         except OSError as err:
             raise TransportError(f"reading the KWR75 port failed: {err}", device=self.device) from err
-        frames = self._parser.feed(chunk) if chunk else []
+        parser = self._parser
+        frames = parser.feed(chunk) if chunk else []
         if not frames:
             if self._watching:
                 if self._ref_s is None:
@@ -238,10 +240,10 @@ class Kwr75Driver:
                     )
             return None
         self._ref_s = now_s
-        g = protocol.KGF_TO_N
+        g = _KGF_TO_N
         fx, fy, fz, mx, my, mz = frames[-1]
         wrench = (fx * g, fy * g, fz * g, mx * g, my * g, mz * g)
-        return FtSample(self._parser.frames_ok, wrench, now_s, len(frames))
+        return FtSample(parser.frames_ok, wrench, now_s, len(frames))
 
     @property
     def frames_ok(self) -> int:

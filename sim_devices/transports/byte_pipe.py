@@ -41,10 +41,19 @@ Decisions taken here:
   ``is_open``. A pty whose master closes hangs up and drops what was in flight; the pipe keeps
   it because that is deterministic and loses nothing a test might want to see.
 * ``fileno()`` raises ``io.UnsupportedOperation``, as a file object without a descriptor does.
-* One lock per pipe guards both directions, so one thread may service the device end while
-  another polls the host end; lockstep uses a single thread and pays only for an uncontended
-  lock (a frame's write, ``in_waiting`` and ``read`` together measured 7 µs on a slow CI-class
-  machine, the lock a small part of it).
+* No lock, and still one thread may service the device end while another polls the host end
+  (tested): under the GIL each step on a buffer is one C call on a ``bytearray`` (``+=``,
+  ``len``, ``bytes()``, ``del buf[:n]``), a reader removes only the bytes it copied (a write
+  landing in between stays), a writer's room only grows while it looks, and a reader looks at
+  the writer's close before at the bytes, so bytes written before a close are never reported as
+  a closed peer. Two writers on the same end at once could overfill it by one write: nobody
+  does that (one twin, one driver). The lock it had cost about 2000 instructions per use on
+  this interpreter, six uses per KWR75 tick in lockstep (issue 18). A free-threaded Python
+  would need it back.
+* ``take()`` and ``put()`` are the twin's calls, the device side of a UART: everything waiting
+  (``in_waiting`` and ``read`` in one call) and a write that treats a closed peer as a line
+  nobody listens on (0 bytes go) instead of an error. ``write`` is ``put`` plus that error, so
+  the capacity rule is written once.
 * The module imports pyserial (a dependency of the project already) for its exception classes
   only; DESIGN's import table for ``sim_devices`` does not name it, but with pyserial's own
   classes code that catches ``serial.SerialException`` (or ``OSError``, as ``Kwr75Driver`` does)
@@ -55,7 +64,6 @@ Decisions taken here:
 from __future__ import annotations
 
 import io
-import threading
 from types import TracebackType
 
 import serial
@@ -96,14 +104,12 @@ class BytePipeEnd:
         capacity_bytes: the most unread bytes either direction holds.
     """
 
-    def __init__(self, name: str, role: str, rx: _Direction, tx: _Direction, lock: threading.Lock,
-                 capacity_bytes: int) -> None:
+    def __init__(self, name: str, role: str, rx: _Direction, tx: _Direction, capacity_bytes: int) -> None:
         """Not for direct use: ``byte_pipe()`` wires two ends to the same two directions."""
         self._name = name
         self._role = role
         self._rx = rx
         self._tx = tx
-        self._lock = lock
         self.capacity_bytes = capacity_bytes
         self._open = True
 
@@ -132,13 +138,14 @@ class BytePipeEnd:
             PipeClosedError: if this end is closed.
             PeerClosedError: if the other end is closed and every byte it wrote has been read.
         """
-        with self._lock:
-            if not self._open:
-                self._check_open()  # raises
-            n = len(self._rx.buf)
-            if n == 0 and self._rx.writer_closed:
-                raise self._peer_gone()
-            return n
+        if not self._open:
+            self._check_open()  # raises
+        rx = self._rx
+        closed = rx.writer_closed  # before the bytes: what was written before a close is counted
+        n = len(rx.buf)
+        if n == 0 and closed:
+            raise self._peer_gone()
+        return n
 
     def read(self, size: int = 1) -> bytes:
         """Take up to ``size`` bytes without waiting (pyserial with ``timeout=0``).
@@ -155,23 +162,39 @@ class BytePipeEnd:
             PipeClosedError: if this end is closed.
             PeerClosedError: if the other end is closed and every byte it wrote has been read.
         """
-        if isinstance(size, bool) or not isinstance(size, int):
+        if type(size) is not int and (isinstance(size, bool) or not isinstance(size, int)):
             raise TypeError(f"{self._label()}: read size = {size!r}: expected an int >= 0 (bytes)")
         if size < 0:
             raise ValueError(f"{self._label()}: read size = {size}: expected an int >= 0 (bytes)")
-        with self._lock:
-            if not self._open:
-                self._check_open()  # raises
-            buf = self._rx.buf
-            if not buf and self._rx.writer_closed:
-                raise self._peer_gone()
-            if size >= len(buf):  # the usual case: everything waiting, without a slice's copy
-                data = bytes(buf)
-                buf.clear()
-                return data
-            data = bytes(buf[:size])
-            del buf[:size]
-            return data
+        if not self._open:
+            self._check_open()  # raises
+        rx = self._rx
+        closed = rx.writer_closed  # before the bytes, as in in_waiting
+        buf = rx.buf
+        if closed and not buf:
+            raise self._peer_gone()
+        # the usual case takes everything waiting, without a slice's copy; `del` removes only
+        # what was copied, so a write from another thread in between stays
+        data = bytes(buf) if size >= len(buf) else bytes(buf[:size])
+        del buf[:len(data)]
+        return data
+
+    def take(self) -> bytes:
+        """Everything waiting, in one call: the twin's poll of its end.
+
+        Returns:
+            The unread bytes, ``b""`` when there are none, also once the other end has closed
+            (nothing more will come, and a device does not fail for it).
+
+        Raises:
+            PipeClosedError: if this end is closed.
+        """
+        if not self._open:
+            self._check_open()  # raises
+        buf = self._rx.buf
+        data = bytes(buf)
+        del buf[:len(data)]
+        return data
 
     def write(self, data: bytes | bytearray | memoryview, /) -> int:
         """Send bytes; they are readable by the other end when this returns.
@@ -190,6 +213,23 @@ class BytePipeEnd:
             serial.SerialTimeoutException: on the host end, if the bytes do not fit (nothing is
                 written).
         """
+        n = self.put(data)
+        if not n and self._rx.writer_closed:  # put sends nothing to a closed peer: here it is an error
+            raise self._peer_gone()
+        return n
+
+    def put(self, data: bytes | bytearray | memoryview, /) -> int:
+        """``write``, except that a closed peer takes 0 bytes instead of raising: a twin's UART
+        sending into a line nobody listens on.
+
+        Returns:
+            Bytes accepted (the rules of ``write``); 0 once the other end has closed.
+
+        Raises:
+            TypeError: unless data is bytes-like.
+            PipeClosedError: if this end is closed.
+            serial.SerialTimeoutException: on the host end, if the bytes do not fit.
+        """
         if type(data) is bytes:  # a twin's frame or a driver's command: bytes already, 1000 a second
             chunk: bytes | memoryview = data
         else:
@@ -198,24 +238,23 @@ class BytePipeEnd:
             except TypeError:
                 raise TypeError(f"{self._label()}: write({type(data).__name__}): expected bytes-like data "
                                 f"(bytes, bytearray, memoryview)") from None
-        with self._lock:
-            if not self._open:
-                self._check_open()  # raises
-            if self._rx.writer_closed:  # the peer's close marks the direction it wrote, our rx
-                raise self._peer_gone()
-            buf = self._tx.buf
-            room = self.capacity_bytes - len(buf)
-            n = len(chunk)
-            if n > room:
-                if self._role == _HOST:
-                    raise serial.SerialTimeoutException(
-                        f"{self._label()}: write of {n} bytes does not fit: {len(buf)} of {self.capacity_bytes} "
-                        f"bytes are still unread by the device end (is the twin being serviced?)")
-                n = max(room, 0)
-                buf += chunk[:n]
-                return n
-            buf += chunk
+        if not self._open:
+            self._check_open()  # raises
+        if self._rx.writer_closed:  # the peer's close marks the direction it wrote, our rx
+            return 0
+        buf = self._tx.buf
+        room = self.capacity_bytes - len(buf)  # a reader on another thread only makes it larger
+        n = len(chunk)
+        if n > room:
+            if self._role == _HOST:
+                raise serial.SerialTimeoutException(
+                    f"{self._label()}: write of {n} bytes does not fit: {len(buf)} of {self.capacity_bytes} "
+                    f"bytes are still unread by the device end (is the twin being serviced?)")
+            n = max(room, 0)
+            buf += chunk[:n]
             return n
+        buf += chunk
+        return n
 
     def reset_input_buffer(self) -> None:
         """Discard every unread byte coming in.
@@ -223,9 +262,8 @@ class BytePipeEnd:
         Raises:
             PipeClosedError: if this end is closed.
         """
-        with self._lock:
-            self._check_open()
-            self._rx.buf.clear()
+        self._check_open()
+        self._rx.buf.clear()
 
     def flush(self) -> None:
         """Wait until written bytes are out: they always are, so this only checks the end is open.
@@ -233,8 +271,7 @@ class BytePipeEnd:
         Raises:
             PipeClosedError: if this end is closed.
         """
-        with self._lock:
-            self._check_open()
+        self._check_open()
 
     def fileno(self) -> int:
         """There is no file descriptor behind an in-process pipe.
@@ -248,13 +285,12 @@ class BytePipeEnd:
 
     def close(self) -> None:
         """Close this end; bytes already written stay readable by the other end. Idempotent."""
-        with self._lock:
-            if not self._open:
-                return
-            self._open = False
-            self._tx.writer_closed = True
-            # nobody will read them any more
-            self._rx.buf.clear()
+        if not self._open:
+            return
+        self._open = False
+        self._tx.writer_closed = True
+        # nobody will read them any more
+        self._rx.buf.clear()
 
     def __enter__(self) -> BytePipeEnd:
         return self
@@ -298,8 +334,7 @@ def byte_pipe(name: str, *, capacity_bytes: int = PIPE_CAPACITY_BYTES) -> tuple[
         raise ValueError(f"name = {name!r}: expected a non-empty string such as 'pipe:kwr75'")
     if isinstance(capacity_bytes, bool) or not isinstance(capacity_bytes, int) or capacity_bytes < 1:
         raise ValueError(f"capacity_bytes = {capacity_bytes!r}: expected an integer >= 1 (bytes)")
-    lock = threading.Lock()
     to_device, to_host = _Direction(), _Direction()
-    host = BytePipeEnd(name, _HOST, to_host, to_device, lock, capacity_bytes)
-    device = BytePipeEnd(name, _DEVICE, to_device, to_host, lock, capacity_bytes)
+    host = BytePipeEnd(name, _HOST, to_host, to_device, capacity_bytes)
+    device = BytePipeEnd(name, _DEVICE, to_device, to_host, capacity_bytes)
     return host, device

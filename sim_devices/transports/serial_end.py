@@ -4,6 +4,12 @@ The KWR75 and the piezo amplifier twins both speak over one of these; what they 
 creating and closing the transport, the driver's end of the pipe (a fresh pipe once the driver
 closed its port, after the twin has taken in what it wrote), and non-blocking reads and writes
 that turn a full buffer or a closed peer into "nothing moved" rather than an exception.
+
+Decisions taken here:
+
+* ``receive`` and ``write`` are bound per transport when it is made (the pipe end's own ``take``
+  and ``put``, or the pty's functions): a twin calls them twice per sensor period, and the
+  binding saves a Python call each time (about 700 instructions, issue 18).
 """
 from __future__ import annotations
 
@@ -13,7 +19,7 @@ from collections.abc import Callable
 from types import TracebackType
 from typing import Any
 
-from sim_devices.transports.byte_pipe import BytePipeEnd, PeerClosedError, byte_pipe
+from sim_devices.transports.byte_pipe import BytePipeEnd, byte_pipe
 from sim_devices.transports.pty import open_raw_pty, read_available
 
 ENDPOINTS = ("pty", "pipe")
@@ -45,6 +51,7 @@ class SerialEnd:
         self._dev: BytePipeEnd | None = None
         self._master = self._slave = -1
         self._path = ""
+        self._bind()
 
     def open(self) -> None:
         """Create the pipe or the pty (raw, its slave kept open: ``sim_devices.transports.pty``).
@@ -60,6 +67,7 @@ class SerialEnd:
             self._path = self._pipe_name
         else:
             self._master, self._slave, self._path = open_raw_pty()
+        self._bind()
         self.is_open = True
 
     def close(self) -> None:
@@ -68,6 +76,7 @@ class SerialEnd:
         master, slave, self._master, self._slave = self._master, self._slave, -1, -1
         dev, self._dev, self._host = self._dev, None, None
         self.is_open = False
+        self._bind()
         for fd in (master, slave):
             if fd >= 0:
                 os.close(fd)
@@ -112,26 +121,31 @@ class SerialEnd:
             take_in()
             self._dev.close()
             self._host, self._dev = byte_pipe(self._pipe_name)
+            self._bind()
         return self._host
 
-    def receive(self) -> bytes:
-        """Every byte the driver has sent and the twin not yet taken (never blocks)."""
-        dev = self._dev
-        if dev is None:
-            return read_available(self._master)
-        try:
-            n = dev.in_waiting
-            return dev.read(n) if n else b""
-        except PeerClosedError:
-            return b""  # the driver closed its port after everything it wrote was taken in
+    receive: Callable[[], bytes]
+    """Every byte the driver has sent and the twin not yet taken (never blocks; ``b""`` also once
+    the driver closed its port after everything it wrote was taken in)."""
 
-    def write(self, data: bytes) -> int:
-        """Send toward the driver; the number of bytes that went (0 when its buffer is full or it
-        has closed its port: nobody receives them)."""
+    write: Callable[[bytes], int]
+    """Send toward the driver; the number of bytes that went (0 when its buffer is full or it has
+    closed its port: nobody receives them)."""
+
+    def _bind(self) -> None:
         dev = self._dev
+        if dev is not None:
+            self.receive, self.write = dev.take, dev.put
+        else:
+            self.receive, self.write = self._receive_pty, self._write_pty
+
+    def _receive_pty(self) -> bytes:
+        return read_available(self._master)
+
+    def _write_pty(self, data: bytes) -> int:
         try:
-            return dev.write(data) if dev is not None else os.write(self._master, data)
-        except (BlockingIOError, PeerClosedError):
+            return os.write(self._master, data)
+        except BlockingIOError:
             return 0
 
 

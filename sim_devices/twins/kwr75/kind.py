@@ -33,7 +33,7 @@ class Kwr75Kind(TwinKind):
 
     def sense(self, twin: Any, t_s: float, wrench: Sequence[float], *, publish: bool) -> None:
         twin.service()
-        twin.emit(tuple(wrench))
+        twin.emit(wrench)  # emit converts the values into its own tuple: no copy here
 
     def fire(self, twin: Any, fault: str, arg: int | None) -> None:
         if fault == "silent":

@@ -31,10 +31,19 @@ Decisions taken here:
   makes a fresh pipe while the twin keeps its state, as re-opening the pty does.
 * ``close()`` closes only the twin's end; the driver's end then raises
   ``byte_pipe.PeerClosedError`` (a ``serial.SerialException``) once it has read what was sent.
+* ``emit`` converts the wrench to the frame's kgf values at once (``w / g + offset``, the order
+  of operations it always had) and keeps those for the next frame sent, a streamed one or a
+  0x49 reply: one step per sensor period instead of a tuple of floats converted again when
+  sending. So the wrench's values are numbers (``float``, ``int``, numpy floats), not strings
+  that ``float()`` would parse, and ``offset_kgf`` applies from the next ``emit`` on.
+* ``_send_frame`` packs with ``protocol.FRAME_STRUCT`` directly, without ``encode_frame``'s
+  checks (its code and six values are the twin's own); a value beyond float32 goes to
+  ``encode_frame``, which raises its ``ValueError`` naming the wrench, as before.
 """
 from __future__ import annotations
 
 import math
+import struct
 from collections import deque
 from collections.abc import Sequence
 
@@ -51,6 +60,13 @@ PIPE_PORT_NAME = "pipe:kwr75"
 """``port_path`` and ``port`` of the pipe endpoint: a description, nothing to open."""
 
 _MAX_CMD_LEN = max(len(c) for c in protocol.COMMANDS)
+# bound once: the frame path runs 1000 times a second
+_pack_frame = protocol.FRAME_STRUCT.pack
+_KGF_TO_N = protocol.KGF_TO_N
+_CODE_STREAM = protocol.CODE_STREAM
+_ID_BYTE = protocol.ID_BYTE
+_TERMINATOR = protocol.TERMINATOR
+_FRAME_LEN = protocol.FRAME_LEN
 
 
 class Kwr75Twin(SerialTwin):
@@ -79,7 +95,8 @@ class Kwr75Twin(SerialTwin):
         self._cmd = bytearray()
         self._streaming = False
         self._once_armed = False
-        self._last_N_Nm: tuple[float, ...] = (0.0,) * 6
+        # what a zero wrench sends, until the first emit (the formula's -0.0 + 0.0 included)
+        self._last_kgf: tuple[float, ...] = tuple(0.0 / _KGF_TO_N + o for o in offset)
         self._drop = 0
         self._corrupt_next = False
         self.sim_frames_sent = 0
@@ -126,9 +143,14 @@ class Kwr75Twin(SerialTwin):
         Raises:
             RuntimeError: if the twin is not open.
         """
-        if not self._port.is_open:
+        port = self._port
+        if not port.is_open:
             self._check_open()  # raises
-        self._receive()
+        # ``_receive`` inlined: this runs 1000 times a second, nearly always with nothing new
+        data = port.receive()
+        if data:
+            self.sim_bytes_received += len(data)
+            self._cmd += data
         buf = self._cmd
         while buf:
             head = bytes(buf[:_MAX_CMD_LEN])
@@ -157,15 +179,19 @@ class Kwr75Twin(SerialTwin):
         """
         if not self._port.is_open:  # checked inline: this runs 1000 times a second
             self._check_open()  # raises
-        if len(wrench_N_Nm) != 6:
-            raise ValueError(f"wrench has {len(wrench_N_Nm)} values: expected 6 (Fx Fy Fz Mx My Mz)")
-        self._last_N_Nm = tuple(map(float, wrench_N_Nm))
+        try:
+            a, b, c, d, e, f = wrench_N_Nm
+        except ValueError:
+            raise ValueError(f"wrench has {len(wrench_N_Nm)} values: expected 6 (Fx Fy Fz Mx My Mz)") from None
+        g = _KGF_TO_N
+        oa, ob, oc, od, oe, of = self.offset_kgf
+        self._last_kgf = (a / g + oa, b / g + ob, c / g + oc, d / g + od, e / g + oe, f / g + of)
         if not self._streaming:
             return
         if self._drop:
             self._drop -= 1
             return
-        self._send_frame(protocol.CODE_STREAM)
+        self._send_frame(_CODE_STREAM)
 
     # -- test controls -----------------------------------------------------------------------
 
@@ -205,16 +231,21 @@ class Kwr75Twin(SerialTwin):
             self._once_armed = True
 
     def _send_frame(self, code: int) -> None:
-        g = protocol.KGF_TO_N
-        a, b, c, d, e, f = self._last_N_Nm
-        oa, ob, oc, od, oe, of = self.offset_kgf
-        kgf = [a / g + oa, b / g + ob, c / g + oc, d / g + od, e / g + oe, f / g + of]  # unrolled: 1000 frames/s
+        fx, fy, fz, mx, my, mz = self._last_kgf
         if self._corrupt_next:
-            kgf[0] = math.nan
+            fx = math.nan
             self._corrupt_next = False
-        frame = protocol.encode_frame(kgf, code)
-        if self._write(frame) == len(frame):
+        try:
+            frame = _pack_frame(code, _ID_BYTE, fx, fy, fz, mx, my, mz, _TERMINATOR)
+        except (OverflowError, struct.error):
+            protocol.encode_frame((fx, fy, fz, mx, my, mz), code)  # raises its ValueError naming the wrench
+            raise
+        n = self._port.write(frame)
+        self.sim_bytes_sent += n
+        if n == _FRAME_LEN:
             self.sim_frames_sent += 1
+        else:
+            self.sim_overrun_bytes += _FRAME_LEN - n
 
     def _write(self, data: bytes) -> int:
         n = self._port.write(data)
