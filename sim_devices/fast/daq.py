@@ -9,7 +9,8 @@ output's converter onto the board (``ao``), where the world reads them at its ne
 Kept: all of that arithmetic, in the same operations (so the same bits): the converters' clip and
 rounding to 2**16 - 1 codes over each channel's [min, max] V, an open (NaN) input read at its low
 rail, the sample clock count the driver's freshness comes from, the output held between writes.
-The board offers the world the names it uses (``set_ai``, ``ao``, ``tick``), so seed 003's world
+The board offers the world the names it uses (``set_ai``, ``ao``, ``tick``, and by index
+``channel_index``, ``set_ai_at``, ``ao_at``), so seed 003's world
 runs it unchanged.
 
 Dropped: the task API (tasks, channels by name at run time, timing, streams, the shared-memory
@@ -69,9 +70,20 @@ class FastBoard:
             k = self._index[(name, direction)] = channel_index(name, direction, N_AI if direction == "ai" else N_AO)
         return k
 
+    def channel_index(self, channel: str, direction: str) -> int:
+        """The board index of ``channel`` (``direction`` "ai" or "ao"), for ``set_ai_at`` and ``ao_at``.
+
+        Raises:
+            ValueError: not a channel of this direction on the board.
+        """
+        return self._k(channel, direction)
+
     def set_ai(self, channel: str, volts: float) -> None:
         """The true volts at an input; sampled at the next ``tick`` (before the first, at once)."""
-        k = self._k(channel, "ai")
+        self.set_ai_at(self._k(channel, "ai"), volts)
+
+    def set_ai_at(self, k: int, volts: float) -> None:
+        """``set_ai`` of input ``k`` (``channel_index``)."""
         self._staged[k] = float(volts)
         if not self.count:
             self.sample[k] = self._staged[k]
@@ -79,6 +91,10 @@ class FastBoard:
     def ao(self, channel: str) -> float:
         """The volts an output drives now."""
         return self.outputs[self._k(channel, "ao")]
+
+    def ao_at(self, k: int) -> float:
+        """``ao`` of output ``k`` (``channel_index``)."""
+        return self.outputs[k]
 
     def tick(self) -> None:
         """One sample clock: the inputs staged so far become the newest sample."""

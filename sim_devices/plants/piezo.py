@@ -41,7 +41,8 @@ Decisions taken here:
   ``python_piezo_steps``, the same operations in the same order, off by default) and in Python
   otherwise; both give the same floats (``tests/test_plant_backend.py``). The slew limit is
   written as the two comparisons ``min``/``max`` make instead of two builtin calls (the same
-  float, signed zeros and NaN included), which was a third of the Python step.
+  float, signed zeros and NaN included), which was a third of the Python step; ``-dmax`` and
+  ``-pull_off`` are negated once per step (an exact operation: the same floats compared).
 """
 from __future__ import annotations
 
@@ -247,12 +248,13 @@ class PiezoProbePlant:
             contact = in_contact != 0.0
             self.true_pull_off_events_N.extend(events[:n_events].tolist())
         else:
+            ndmax, npull = -dmax, -pull_off  # negated once, not every sub-step (negation is exact)
             for _ in range(self._n_sub):
                 # min(max(d, -dmax), dmax) as the comparisons the builtins make (the second
                 # argument only when strictly past the first): the same float, without two calls
                 d = target - sp
-                if -dmax > d:  # noqa: PLR1730 - the comparisons, not the builtins (above)
-                    d = -dmax
+                if ndmax > d:  # noqa: PLR1730 - the comparisons, not the builtins (above)
+                    d = ndmax
                 if dmax < d:  # noqa: PLR1730
                     d = dmax
                 sp += d
@@ -260,7 +262,7 @@ class PiezoProbePlant:
                     contact = True
                 if contact:
                     f_e = k_e * (xp - x_e) + d_e * vp
-                    if f_e <= -pull_off:
+                    if f_e <= npull:
                         self.true_pull_off_events_N.append(f_e)
                         contact = False
                         f_e = 0.0

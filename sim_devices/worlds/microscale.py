@@ -38,7 +38,11 @@ their sources; this table only names them):
   base, a vibration), ``sim_devices.plants.time_effects.SurfaceMotion``; absent, it stands still;
 * ``faults`` and ``sensor_bias`` (a step in the probe's offset after the tare), as every plant.
 
-Decisions taken here (the moving surface, issue 19):
+Decisions taken here (the moving surface, issue 19; the per-step cost, issue 18):
+
+* The board's channels are looked up once, at construction (``channel_index``), and each step
+  writes and reads them by index (``set_ai_at``, ``ao_at``): the same values, no name parsed or
+  cached-looked-up 30 000 times a simulated second.
 
 * The motion moves the plant's ``true_surface_m`` before each world step, so a step sees the
   surface where it is at the step's start (100 µs: a 1 µm/s drift moves it 0.1 nm a step).
@@ -211,6 +215,13 @@ class MicroWorld(WorldBase):
         daq_settings = b.devices[self.daq_name][1]
         self._s = daq_settings
         self.board = self.twins[self.daq_name].twin.board
+        board = self.board
+        s = daq_settings
+        # the board's channels and the scales, looked up once (the per-step calls take indices)
+        self._ao_k = board.channel_index(s.ao_channel, "ao")
+        self._pos_ai = (board.channel_index(s.ai_position_channel, "ai"), s.ai_position_offset_m, s.ai_position_m_per_V)
+        self._force_ai = (board.channel_index(s.ai_force_channel, "ai"), s.ai_force_offset_N, s.ai_force_N_per_V)
+        self._probe_offset_N = sc.probe_offset_N
         self.amp = self.twins[self.amp_name].twin if self.amp_name is not None else None
         if self.amp is not None:
             self.amp.position_m = self.plant.true_stage_m
@@ -222,7 +233,7 @@ class MicroWorld(WorldBase):
 
     def _target_m(self) -> float:
         """Where the amplifier drives the stage now, m."""
-        mod_V = self.board.ao(self._s.ao_channel) if self.mod_wired else 0.0
+        mod_V = self.board.ao_at(self._ao_k) if self.mod_wired else 0.0
         if self.amp is not None:
             self.amp.modulation_V = mod_V
             return float(self.amp.target_m)
@@ -230,13 +241,15 @@ class MicroWorld(WorldBase):
 
     def _publish_samples(self, t_s: float = 0.0) -> None:
         """Sample the position monitor and the probe onto the DAQ's inputs at world time ``t_s``."""
-        s = self._s
+        board = self.board
         x_m, f_N = self.plant.measure()
-        self.board.set_ai(s.ai_position_channel, (x_m - s.ai_position_offset_m) / s.ai_position_m_per_V)
-        f_N += self.scenario.probe_offset_N
+        k, offset, scale = self._pos_ai
+        board.set_ai_at(k, (x_m - offset) / scale)
+        f_N += self._probe_offset_N
         if self._bias is not None:
             f_N += self._bias.offset_N(t_s)
-        self.board.set_ai(s.ai_force_channel, (f_N - s.ai_force_offset_N) / s.ai_force_N_per_V)
+        k, offset, scale = self._force_ai
+        board.set_ai_at(k, (f_N - offset) / scale)
 
     def _step(self, tk: float) -> None:
         self.faults.step(tk, self.twins)

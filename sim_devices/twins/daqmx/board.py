@@ -41,10 +41,13 @@ Decisions taken here (the twin's, where the sources are silent):
 * The 16-bit codes span the range with both ends exact (``2**16 - 1`` steps): a clipped input
   reads exactly at its range end.
 * Per-sample work kept lean (lockstep runs 10 kHz rigs as fast as the machine goes): a channel
-  name is parsed once per name (``_channel_index`` is cached; a refusal is not), ``tick`` packs
-  the inputs once into the ring row and copies those bytes to the newest sample inside the same
-  sequence lock, and ``sample(n)`` unpacks only the first ``n`` inputs for a task whose highest
-  channel is ``n - 1``. The bytes in the block and every value read are the same as before.
+  name is parsed once per name (``_channel_index`` is cached; a refusal is not; the world looks
+  its channels up once, ``channel_index``, then calls ``set_ai_at`` / ``ao_at``); the staged
+  inputs are a float64 ``array`` whose bytes ``tick`` copies into the ring row and, inside the
+  same sequence lock, to the newest sample (no pack of 16 arguments; the counter is one store
+  through a u64 view; the block is little-endian, so a big-endian host is refused at import);
+  and ``sample(n)`` unpacks only the first ``n`` inputs for a task whose highest channel is
+  ``n - 1``. The bytes in the block and every value read are the same as before.
 """
 from __future__ import annotations
 
@@ -53,7 +56,9 @@ import math
 import os
 import secrets
 import struct
+import sys
 import time
+from array import array
 from multiprocessing.shared_memory import SharedMemory
 from typing import Any
 
@@ -86,8 +91,15 @@ _ROW = struct.Struct(f"<{N_AI}d")
 #: the count and the first n inputs of the newest sample, by n
 _SAMPLES = {n: struct.Struct(f"<Q{n}d") for n in range(1, N_AI + 1)}
 _COUNT_ONLY = struct.Struct("<Q")
+_ROW_BYTES = _ROW.size
+if sys.byteorder != "little":  # the staged inputs are copied as native float64s (SimDaq._publish)
+    raise ImportError("sim_devices.twins.daqmx.board: the block layout is little-endian; this host is not")
 _F_OVERRUN, _F_OVERRUN_CODE, _F_UNDERFLOW, _F_UNDERFLOW_CODE, _F_LATE, _F_GONE = range(6)
 _FAULT_INDEX = {"overrun": _F_OVERRUN, "underflow": _F_UNDERFLOW, "late": _F_LATE}
+#: fault words as indices of the block's u32 view (the tasks' per-sample checks read one word each)
+_GONE_AT = _FAULTS // 4 + _F_GONE
+_OVERRUN_AT = _FAULTS // 4 + _F_OVERRUN
+_UNDERFLOW_AT = _FAULTS // 4 + _F_UNDERFLOW
 _CODES = 2**ch.ADC_BITS - 1
 
 def _daq_error(message: str, code: int) -> Exception:
@@ -106,7 +118,6 @@ def _quantise(volts: float, lo: float, hi: float) -> float:
     return lo + code * (hi - lo) / _CODES
 
 
-@functools.lru_cache(maxsize=256)
 @functools.lru_cache(maxsize=256)  # the world names its channels every step; a refusal is not cached
 def _channel_index(name: str, direction: str, device: str) -> int:
     """``ai3`` / ``Dev1/ai3`` -> 3 on this board, or a DaqError as DAQmx gives."""
@@ -157,7 +168,12 @@ class SimDaq:
             _HEADER.pack_into(buf, 0, MAGIC, LAYOUT_VERSION, N_AI, N_AO)
         self._buf = buf
         self._u32 = buf.cast("I")  # the sequence words and fault counters, one aligned store each
-        self._staged = [0.0] * N_AI
+        # the staged inputs as float64s in the block's byte order: a tick copies their bytes into
+        # the ring row and the newest sample (what _ROW.pack_into of their values would write)
+        self._staged = array("d", bytes(_ROW.size))
+        self._staged_bytes = memoryview(self._staged).cast("B")
+        self._u64 = buf.cast("Q")  # the sample counter and the writes counter, one aligned store each
+        self._f64 = buf.cast("d")  # an output's volts, one aligned store
         self._world_seq = 0
         self._out_seq = 0
         self._shadow: list[Any] | None = None  # [writes, AO volts...] as this view last wrote them
@@ -185,8 +201,12 @@ class SimDaq:
             return
         # views of the mapping must go before it closes; later calls see an empty board
         self._u32.release()
+        self._u64.release()
+        self._f64.release()
         self._buf = memoryview(bytearray(BLOCK_SIZE))
         self._u32 = self._buf.cast("I")
+        self._u64 = self._buf.cast("Q")
+        self._f64 = self._buf.cast("d")
         self._shadow = None
         shm.close()
         if self._owner:
@@ -196,17 +216,32 @@ class SimDaq:
                 pass
 
     # -- the world's side ------------------------------------------------------------------------
+    def channel_index(self, channel: str, direction: str) -> int:
+        """The board index of ``channel`` (``ai0`` or ``Dev1/ai0``; ``direction`` "ai" or "ao"),
+        for ``set_ai_at`` and ``ao_at``.
+
+        Raises:
+            DaqError: not a channel of this board (DAQmx's code).
+        """
+        return _channel_index(channel, direction, self.device)
+
     def set_ai(self, channel: str, volts: float) -> None:
         """The true volts at an input (``ai0`` or ``Dev1/ai0``); sampled at the next ``tick``."""
-        k = _channel_index(channel, "ai", self.device)
+        self.set_ai_at(_channel_index(channel, "ai", self.device), volts)
+
+    def set_ai_at(self, k: int, volts: float) -> None:
+        """``set_ai`` of input ``k`` (``channel_index``): the world's per-step call, no name to look up."""
         self._staged[k] = float(volts)
         if not self._ticked:
             self._publish(0)
 
     def ao(self, channel: str) -> float:
         """The volts an output (``ao0``) drives now."""
-        k = _channel_index(channel, "ao", self.device)
-        return self.outputs()[1][k]
+        return self.outputs()[1][_channel_index(channel, "ao", self.device)]
+
+    def ao_at(self, k: int) -> float:
+        """``ao`` of output ``k`` (``channel_index``)."""
+        return _seq_read(self._buf, self._u32, _OUT, _OUTPUT, _WRITES)[1][k]
 
     def tick(self) -> None:
         """One sample clock: the inputs set so far become the newest sample."""
@@ -234,14 +269,13 @@ class SimDaq:
         self._fault(_F_GONE, 1)
 
     def _publish(self, count: int) -> None:
-        u32, buf = self._u32, self._buf
-        row = _RING + (count % RING) * _ROW.size
-        _ROW.pack_into(buf, row, *self._staged)
+        u32, buf, staged = self._u32, self._buf, self._staged_bytes
+        row = _RING + (count % RING) * _ROW_BYTES
+        buf[row:row + _ROW_BYTES] = staged
         self._world_seq = (self._world_seq + 1) & 0xFFFFFFFF
         u32[_WORLD // 4] = self._world_seq  # odd: writing
-        # the newest sample is the ring row just packed: a copy of its bytes, not a second pack
-        _COUNT_ONLY.pack_into(buf, _COUNT, count)
-        buf[_AI:_AI + _ROW.size] = buf[row:row + _ROW.size]
+        self._u64[_COUNT // 8] = count
+        buf[_AI:_AI + _ROW_BYTES] = staged  # the newest sample: the same bytes as the ring row
         self._world_seq = (self._world_seq + 1) & 0xFFFFFFFF
         u32[_WORLD // 4] = self._world_seq
 
@@ -298,7 +332,10 @@ class SimDaq:
         u32 = self._u32
         self._out_seq = (self._out_seq + 1) & 0xFFFFFFFF
         u32[_OUT // 4] = self._out_seq  # odd: writing
-        _OUTPUT.pack_into(self._buf, _WRITES, *values)
+        # the counter and the one output that changed, each one store: the bytes _OUTPUT.pack_into
+        # of the shadow would write (the other outputs' bytes are already the shadow's)
+        self._u64[_WRITES // 8] = values[0]
+        self._f64[_AO // 8 + k] = volts
         self._out_seq = (self._out_seq + 1) & 0xFFFFFFFF
         u32[_OUT // 4] = self._out_seq
 
@@ -307,7 +344,12 @@ def _seq_read(buf: Any, u32: Any, seq_at: int, body: struct.Struct, body_at: int
     # one aligned 4-byte load per sequence word (a u32 view); struct.pack_into of the writer's
     # sequence would zero the word first, which a reader could see, so writers store through it too
     i = seq_at // 4
-    for _ in range(SEQLOCK_RETRIES):
+    seq = u32[i]  # the first try outside the loop: in lockstep, and nearly always in real time, the only one
+    if not seq & 1:
+        values = body.unpack_from(buf, body_at)
+        if u32[i] == seq:
+            return values[0], values[1:]  # a u64 unpacks as an int
+    for _ in range(SEQLOCK_RETRIES - 1):
         seq = u32[i]
         if seq & 1:
             continue

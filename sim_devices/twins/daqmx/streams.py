@@ -16,6 +16,8 @@ Decisions taken here:
 * A one-sample read or write on a running on-demand or single-point task goes straight to the
   board (``SimTask._read_into`` / ``_write_values``): no list or array is made per call, as the
   10 kHz path needs; the shape check is one tuple compare.
+* The one-sample calls test their checks inline (the shape, a closed task, a board gone) and
+  call the raising check only when one fails: one call frame fewer per check per sample.
 * Many-sample writes (output waveforms) are refused as ``SimTask.write`` refuses them.
 """
 from __future__ import annotations
@@ -25,6 +27,7 @@ from typing import Any
 
 from drivers.daqmx import protocol as ch
 from sim_devices.twins.daqmx.nidaqmx_names import READ_ALL_AVAILABLE, DaqError
+from sim_devices.twins.daqmx.board import _GONE_AT
 from sim_devices.twins.daqmx.task import UNSET, SimTask
 
 
@@ -55,8 +58,10 @@ class AnalogMultiChannelReader(_Base):
         Raises:
             DaqError: a misshapen array, or what the task's read raises.
         """
-        self._verify(data, (len(self._task._chans),), "Read")
-        self._task._read_into(data, timeout)
+        t = self._task
+        if self.verify_array_shape and getattr(data, "shape", None) != (len(t._chans),):
+            self._verify(data, (len(t._chans),), "Read")  # raises
+        t._read_into(data, timeout)
 
     def read_many_sample(self, data: Any, number_of_samples_per_channel: int = READ_ALL_AVAILABLE,
                          timeout: float = 10.0) -> int:
@@ -115,7 +120,8 @@ class _Writer(_Base):
 
     def _one(self, values: Any) -> int:
         t = self._task
-        t._check()
+        if t._closed or t._api.board._u32[_GONE_AT]:
+            t._check()  # raises
         if t._direction != "ao":
             raise DaqError("Write failed: no output channels in this task", ch.WRITE_NO_OUTPUT_CHANS_IN_TASK, t.name)
         t._write_values(values, self.auto_start is UNSET or bool(self.auto_start))
@@ -131,7 +137,8 @@ class AnalogMultiChannelWriter(_Writer):
         Raises:
             DaqError: a misshapen array, or what the task's write raises.
         """
-        self._verify(data, (len(self._task._chans),), "Write")
+        if self.verify_array_shape and getattr(data, "shape", None) != (len(self._task._chans),):
+            self._verify(data, (len(self._task._chans),), "Write")  # raises
         return self._one(data)
 
 

@@ -32,6 +32,10 @@ Decisions taken here (the twin's, where the sources are silent):
   point, running) raises -200560 at once instead of waiting out its timeout.
 * A digital-edge start trigger is kept (``trig_type``, ``dig_edge_src``) and the task starts at
   ``start()``: with one board clock, a start shared between tasks changes nothing the twin shows.
+* The one-sample read and write (the stream reader's and writer's, 10 kHz in seed 003) test a
+  running, open task and the board's fault words inline, one word each, and run the raising
+  checks only when a test fails: the same refusals in the same order. A write quantises inline
+  without the clip (the value was range-checked just before: NaN cannot pass): the same bits.
 * A name given to ``add_*_chan`` names a single channel; for several, ``name0``, ``name1`` ...
   (nidaqmx's rule for a list was not read); without one, a channel is named by its physical name.
 """
@@ -47,7 +51,22 @@ from typing import Any
 import numpy as np
 
 from drivers.daqmx import protocol as ch
-from sim_devices.twins.daqmx.board import _CODES, AI_RANGE_V, AO_RANGE_V, N_AI, _channel_index, _quantise
+from sim_devices.twins.daqmx.board import (
+    _CODES,
+    _COUNT,
+    _GONE_AT,
+    _OVERRUN_AT,
+    _UNDERFLOW_AT,
+    _SAMPLE,
+    _SAMPLES,
+    _WORLD,
+    AI_RANGE_V,
+    AO_RANGE_V,
+    N_AI,
+    _channel_index,
+    _quantise,
+    _seq_read,
+)
 from sim_devices.twins.daqmx.nidaqmx_names import READ_ALL_AVAILABLE, AcquisitionType, DaqError, TaskMode
 from sim_devices.twins.daqmx.task_parts import (
     _FINITE,
@@ -61,6 +80,9 @@ from sim_devices.twins.daqmx.task_parts import (
     _StartTrigger,
     _Timing,
 )
+
+#: the modes whose reads take the newest sample (on demand: None)
+_ONE_POINT = (None, _HWTSP)
 
 
 class SimTask:
@@ -81,6 +103,7 @@ class SimTask:
         self._chans: list[_Chan] = []
         self._ranges: list[tuple[int, float, float, float]] = []  # (board index, min V, max V, span V) per channel
         self._ai_span = N_AI
+        self._sample_body = _SAMPLE  # what SimDaq.sample(self._ai_span) unpacks
         self._direction: str | None = None
         self._mode: int | None = None  # None: on demand
         self._start_count: int | None = None
@@ -137,6 +160,7 @@ class SimTask:
         self._chans.extend(new)
         self._ranges = [(c.index, c.min_val, c.max_val, c.max_val - c.min_val) for c in self._chans]
         self._ai_span = max(c.index for c in self._chans) + 1  # the inputs a read unpacks (SimDaq.sample)
+        self._sample_body = _SAMPLES[self._ai_span] if 0 < self._ai_span < N_AI else _SAMPLE
         return new
 
     # -- state ----------------------------------------------------------------------------------
@@ -228,11 +252,13 @@ class SimTask:
 
     def _newest(self, timeout: float) -> tuple[float, ...]:
         """The board's newest AI volts for an on-demand or single-point read (real time: after start)."""
-        count, ai = self._api.board.sample(self._ai_span)
-        assert self._start_count is not None and self._delivered is not None
-        if count == self._start_count and self._api.realtime and self._mode == _HWTSP:
-            count, ai = self._api._wait_beyond(self._start_count, timeout, self)
-        self._delivered = max(self._delivered, count)
+        api = self._api
+        board = api.board
+        count, ai = _seq_read(board._buf, board._u32, _WORLD, self._sample_body, _COUNT)  # board.sample(self._ai_span)
+        if count == self._start_count and api.realtime and self._mode == _HWTSP:
+            count, ai = api._wait_beyond(self._start_count, timeout, self)
+        if count > self._delivered:  # type: ignore[operator] - set by start(), which every read runs first
+            self._delivered = count
         return ai
 
     def _samples(self, n: Any, timeout: float) -> list[list[float]]:
@@ -280,14 +306,27 @@ class SimTask:
 
     def _read_into(self, data: Any, timeout: float) -> None:
         """One sample per channel into ``data`` (the stream reader's ``read_one_sample``)."""
-        self._running_input()
-        if self._mode in (None, _HWTSP):
+        api = self._api
+        u32 = api.board._u32
+        # a running input task with no fault pending passes _running_input's checks, which read
+        # one board word each: tested here as words; anything else runs them (and raises there)
+        if (self._closed or u32[_GONE_AT] or self._direction != "ai" or self._start_count is None
+                or u32[_OVERRUN_AT] > api._served["overrun"]):
+            self._running_input()
+        if self._mode in _ONE_POINT:
             ai = self._newest(timeout)
             i = 0
             for k, lo, hi, span in self._ranges:  # _quantise inlined (the same operations, so the same bits)
                 v = ai[k]
-                v = lo if v != v else v
-                data[i] = lo + round((min(max(v, lo), hi) - lo) / span * _CODES) * span / _CODES
+                if v != v:  # NaN
+                    v = lo
+                # min(max(v, lo), hi) as the comparisons the builtins make (the second argument
+                # only when strictly past the first): the same float, without two calls
+                if lo > v:  # noqa: PLR1730
+                    v = lo
+                if hi < v:  # noqa: PLR1730
+                    v = hi
+                data[i] = lo + round((v - lo) / span * _CODES) * span / _CODES
                 i += 1
             return
         data[:] = self._samples(1, timeout)[0]
@@ -322,16 +361,20 @@ class SimTask:
             if not auto_start:
                 raise DaqError("the task is not running and auto_start is False", ch.INVALID_ATTRIBUTE_VALUE, self.name)
             self.start()
-        code = self._api._take("underflow")
-        if code is not None:
+        api = self._api
+        board = api.board
+        if board._u32[_UNDERFLOW_AT] > api._served["underflow"]:  # _take's own test, before it counts one served
+            code = api._take("underflow")
             raise DaqError("Write did not complete before the arrival of the next sample clock", code, self.name)
-        for c, v in zip(self._chans, values):
-            if not c.min_val <= v <= c.max_val:
+        ranges = self._ranges
+        for c, (_, lo, hi, _), v in zip(self._chans, ranges, values):
+            if not lo <= v <= hi:
                 raise DaqError(f"Attempted writing analog data that is too large or too small: {float(v)!r} V outside "
                                f"[{c.min_val}, {c.max_val}] V on {c.physical}", ch.INVALID_AO_DATA_WRITE, self.name)
-        board = self._api.board
-        for c, v in zip(self._chans, values):
-            board._write_ao(c.index, _quantise(v, c.min_val, c.max_val))
+        for (k, lo, hi, span), v in zip(ranges, values):
+            # _quantise of a value inside [lo, hi] (checked above: NaN is not): its clip and NaN
+            # rail change nothing, and span is its (hi - lo), so the same operations, the same bits
+            board._write_ao(k, lo + round((v - lo) / span * _CODES) * span / _CODES)
         self._generated += 1
 
     def wait_for_next_sample_clock(self, timeout: float = 10.0) -> bool:

@@ -11,6 +11,7 @@ from types import SimpleNamespace
 from typing import Any
 
 from drivers.daqmx import protocol as ch
+from sim_devices.twins.daqmx.board import _GONE_AT
 from sim_devices.twins.daqmx.nidaqmx_names import (
     AcquisitionType,
     DaqError,
@@ -112,8 +113,10 @@ class _InStream:
     @property
     def total_samp_per_chan_acquired(self) -> int:
         """Sample clocks since the task started (a finite task stops counting at its samples)."""
-        self._task._check()
-        return self._task._acquired()
+        t = self._task
+        if t._closed or t._api.board._u32[_GONE_AT]:  # _check's tests inline: read every tick
+            t._check()  # raises
+        return t._acquired()
 
     @property
     def avail_samp_per_chan(self) -> int:

@@ -57,6 +57,8 @@ Decisions taken here:
   assumed), ``setf,..,0`` back to three decimals (5.6); psj-lib sends ``setf,<ch>,1`` at connect.
 * NV40 ``ERROR`` (psj-lib's error query, no channel): the error words of every channel now, in
   hexadecimal, and the pending report with it.
+* Per world step (10 kHz in seed 003) ``service`` feeds the line splitter only when bytes came
+  and ``advance_to`` refreshes only a buffering (30DV) readback: the same answers.
 """
 from __future__ import annotations
 
@@ -265,8 +267,10 @@ class PiezoJenaTwin(TwinControls, SerialTwin):
             t += h
             self._step_stage(h)
             self._refresh_mess(t)
-        self._t = max(self._t, t_s)
-        self._refresh_mess(self._t)  # with the world's position_m: the one it wrote last
+        if t_s > self._t:  # max(self._t, t_s), without the call
+            self._t = t_s
+        if self._d.mess_refresh_s:  # only the 30DV buffers its readback
+            self._refresh_mess(self._t)  # with the world's position_m: the one it wrote last
         self.service()
 
     def _refresh_mess(self, t: float) -> None:
@@ -294,7 +298,7 @@ class PiezoJenaTwin(TwinControls, SerialTwin):
         """
         self._check_open()
         data = self._receive()
-        for line in self._lines.feed(data):
+        for line in self._lines.feed(data) if data else ():  # most steps nothing came
             self.sim_commands.append(line)
             if not self._silent:
                 cmd = p.parse_command(self._d, line)
