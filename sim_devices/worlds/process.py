@@ -35,6 +35,14 @@ WORLD_RT_PRIORITY = 39
 #: the world's core, when the runtime gives it one of its own (hil.system.cores)
 WORLD_CPU_ENV = "HIL_WORLD_CPU"
 
+#: the world sleeps to this long before each step, then spins to it, s (at most half a step). A
+#: FIFO sleep with 1 ns slack on the 2-vCPU VMs overshot by 8 µs at p50 and 24-29 µs at p99
+#: (issue 18, measured under load): 30 µs of spin keeps the 10 kHz board's sample clock on time
+#: at 30 % of a core, and costs a 1 kHz world 3 %.
+WORLD_SPIN_S = 30e-6
+#: how often the world checks whether it was told to stop, s of world time (at least every step):
+#: a stop waits this much longer, far inside WORLD_STOP_TIMEOUT_S
+STOP_CHECK_S = 1e-3
 #: slots of the world process's status array (a shared ``RawArray('d')`` the runtime reads)
 STATUS_MAX_LAG_S, STATUS_RESYNCS, STATUS_FAULTS_FIRED, STATUS_T_S, STATUS_SIZE = 0, 1, 2, 3, 4
 
@@ -102,11 +110,16 @@ def run_world_process(
     how many scheduled faults have fired, and its time. The runtime reads it to tell a stalled
     simulation apart from a fault of the controller or the loop.
 
-    ``pacing``: "sleep" (default) sleeps to each device step; "spin" busy-waits. Measured on the
-    2-vCPU CI VMs, spinning keeps this vCPU at 100 % and the host then steals more from the
-    control loop's vCPU (the VM asks for two full cores), so the loop missed more deadlines than
-    with sleeping; a late step only delays the twins (``advance_to`` catches up), never the loop.
-    Timer slack is cut to 1 ns so a sleep ends near its step rather than up to 50 µs after.
+    ``pacing``: "sleep" (default) sleeps to ``WORLD_SPIN_S`` before each device step and spins the
+    rest; "spin" busy-waits. Measured on the 2-vCPU CI VMs, spinning keeps this vCPU at 100 % and
+    the host then steals more from the control loop's vCPU (the VM asks for two full cores), so
+    the loop missed more deadlines than with sleeping; at SCHED_FIFO a thread at 100 % is also
+    stopped ~50 ms a second by the kernel's RT budget. A late step delays the twins (``advance_to``
+    catches up), and on a device-paced rig it is the loop's miss too: a board whose step came
+    over a period late delivers two samples at once, and the loop, waiting for the next, is told
+    one passed unseen (seed 003 at 10 kHz). Hence the short spin after the sleep (see
+    ``WORLD_SPIN_S``). Timer slack is cut to 1 ns so a sleep ends near its step rather than up to
+    50 µs after.
     """
     import ctypes
     import signal
@@ -138,22 +151,26 @@ def run_world_process(
     print("hil-world: real-time: " + ", ".join(f"{k} {v}" for k, v in granted.items()), file=sys.stderr, flush=True)
     world = make_world(scenario, realtime=True)
     step_s = world.step_s
+    spin_s = min(WORLD_SPIN_S, 0.5 * step_s)
     parent = os.getppid()
     try:
         conn.send({"endpoints": world.endpoints, "realtime": granted})  # the runtime may report it with its own
         t0 = time.perf_counter()
         n = 0
         max_lag = 0.0
-        while os.getppid() == parent and not stop.poll() and not _term_from(parent):
+        # the stop's three checks (the parent alive, the pipe, a SIGTERM from the parent) cost two
+        # syscalls and a selector set-up: at 10 kHz they were an eighth of the world's time
+        # (cProfile of seed 003's world process), so they run once per STOP_CHECK_S of steps
+        check_every = max(1, int(STOP_CHECK_S / step_s + 1e-9))
+        while n % check_every or (os.getppid() == parent and not stop.poll() and not _term_from(parent)):
             n += 1
             deadline = t0 + n * step_s
             delay = deadline - time.perf_counter()
             if delay > 0:
-                if pacing == "sleep":
-                    time.sleep(delay)
-                else:
-                    while time.perf_counter() < deadline:
-                        pass
+                if pacing == "sleep" and delay > spin_s:
+                    time.sleep(delay - spin_s)
+                while time.perf_counter() < deadline:
+                    pass
             elif delay < -resync_after_s:  # fell far behind (machine stalled): resynchronise, do not burst
                 t0 += -delay
                 if status is not None:
