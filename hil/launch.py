@@ -16,6 +16,7 @@ parent), joined for a bounded time, then killed.
 """
 from __future__ import annotations
 
+import gc
 import json
 import multiprocessing as mp
 import os
@@ -301,8 +302,17 @@ class _Run:
                 self._say(line)
         notify("ready", f"{cfg.name}: running at {cfg.rate_hz:g} Hz")
         rig.start_loop()
+        if self.lockstep:
+            # the heap made so far (modules, the rig, the twins) out of the collector's reach: the
+            # collector stays on for a long sweep's garbage, but its full passes no longer walk
+            # every object of the process (real time disables it: hil.system.rt.setup_realtime)
+            gc.freeze()
         wall0, cpu0 = time.perf_counter(), time.process_time()
-        result = loop.run()
+        try:
+            result = loop.run()
+        finally:
+            if self.lockstep:
+                gc.unfreeze()
         self.expected_samples = result.ticks - result.ring_dropped
         if stopper.received is not None:  # which signal it was: the mode event says only "stop requested"
             self._say(f"hil: {signal_name(stopper.received)}: safe stop")
@@ -314,7 +324,8 @@ class _Run:
             self.report.update(ticks=clock.ticks, misses=clock.misses, period_s=clock.period_s,
                                lateness_us=clock.lateness.summary(), exec_us=clock.execution.summary(),
                                final_mode=result.final_mode, fault=result.fault, realtime=granted,
-                               loop_wall_s=loop_wall_s, loop_cpu_s=loop_cpu_s)
+                               loop_wall_s=loop_wall_s, loop_cpu_s=loop_cpu_s,
+                               device_late=getattr(clock, "device_late", None))
         status = EXIT_OK
         found = rig.disable()
         drive = cfg.force_axis.command.device

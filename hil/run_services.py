@@ -55,7 +55,7 @@ def clock_for(cfg: RigConfig, rig: Rig, lockstep: bool) -> Any:
         return RealtimeClock(cfg.period_s, cfg.spin_fraction)
     from hil.runtime.clock_device import DeviceClock
 
-    return DeviceClock(cfg.period_s, rig.devices[cfg.clock].sample_clock_waiter())
+    return DeviceClock(cfg.period_s, rig.devices[cfg.clock].sample_clock_waiter(), spin_fraction=cfg.spin_fraction)
 
 
 def fault_context(clock: Any, rig: Rig) -> Callable[[], str]:

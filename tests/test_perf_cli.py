@@ -41,6 +41,16 @@ def test_perf_loop_json(tmp_path: Path) -> None:
     assert all(set(r) == {"rate_hz", "loop", "miss_rate", "p99_frac", "p999_frac", "tick_p50_us"} for r in rows)
 
 
+def test_perf_loop_of_a_device_paced_rig_names_the_devices_lateness(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "loop.json"
+    rig = DEFAULT_RIG.parent / "seed003.toml"
+    assert main(["perf", "loop", "--rates", "10000", "--seconds", "0.5", "--json", str(out), "--rig", str(rig)]) == 0
+    rows = {r["loop"]: r for r in json.loads(out.read_text())}
+    assert "device_late" not in rows["bare"]  # the bare loop keeps its own time
+    assert isinstance(rows["seed003"]["device_late"], int)  # of the misses, the board's share
+    assert "were samples the clock's device delivered late" in capsys.readouterr().out
+
+
 def test_perf_loop_with_a_foxglove_client_attached(tmp_path: Path, capsys, monkeypatch) -> None:
     out = tmp_path / "loop.json"
     err = _Terminal()

@@ -326,7 +326,7 @@ class RigConfig:
     #: ``--fault`` injections (``hil.config.binding.scenario_for_run`` adds those); None for hardware
     checked_scenario: Any = None
     record_dir: str = "runs"
-    spin_fraction: float = 0.5  # of the period the real-time clock spins before each deadline
+    spin_fraction: float = 0.5  # of the period the real-time clock spins before each deadline (a device clock: each expected sample)
     #: what paces the loop in real time: "realtime" (the host's clock) or a device whose hardware
     #: clock does (a DAQ's sample clock: ``Device.sample_clock_waiter``)
     clock: str = "realtime"

@@ -45,6 +45,17 @@ Decisions taken here:
   The refit takes effect from the next wait, as before, so the figures are the same; a caller
   that never calls ``tick_done`` has the pending lateness accounted at its next ``wait`` (before
   it blocks) or when it reads ``lateness``.
+* The wait sleeps first, as ``RealtimeClock`` does, to ``spin_fraction`` of the period before the
+  sample the grid expects, and only then calls the device (issue 18). A device wait that spins
+  until its sample (the twin's, and DAQmx's poll wait mode) kept the 10 kHz loop at 96-98 % of its
+  core, and Linux stops a SCHED_FIFO thread over its budget (``sched_rt_runtime_us``, 95 %) for
+  ~50 ms a second: 500 lost samples each time. Measured on the 2-vCPU VM, a FIFO thread pinned to
+  one core: spinning 100 % showed 3-6 gaps of 45-54 ms in 3 s; the same thread sleeping 15 µs of
+  each 100 µs period showed none over 0.5 ms, with the sleep's overshoot 8 µs at p50, 24-29 µs at
+  p99 (1 ns timer slack). The sleep is to the grid, never past it: a grid that runs ahead of the
+  device (its crystal slower than perf_counter's idea of the period) is pulled back by the refit,
+  and a late wake is caught by the device's own count as before. ``spin_fraction = None`` (the
+  default of the class, for callers that pace nothing else) leaves the wait to the device alone.
 """
 from __future__ import annotations
 
@@ -64,6 +75,7 @@ class DeviceClock:
         period_s: the device's sample period, s.
         ticks: ticks run.
         misses: sample slots lost (estimated from the gap when the device reports late).
+        device_late: of those, the slots lost while the loop was waiting in time (the device's lateness).
         lateness: wake-up lateness against the refitted grid, µs (a property: the pending tick's is added first).
         execution: wake-up to ``tick_done``, µs.
         last_gap_s: wall time between this tick's wake and the previous one (or ``start``), s.
@@ -71,17 +83,23 @@ class DeviceClock:
     """
 
     def __init__(self, period_s: float, wait_for_sample: Callable[[], bool], *,
-                 clock_ns: Callable[[], int] = time.perf_counter_ns) -> None:
+                 clock_ns: Callable[[], int] = time.perf_counter_ns, spin_fraction: float | None = None) -> None:
         """Args:
             period_s: The device's sample period, s (> 0).
             wait_for_sample: Blocks until the next sample; True when the loop was late.
             clock_ns: The wall clock, ns (``time.perf_counter_ns``; tests give their own).
+            spin_fraction: Sleep to this fraction of the period before the expected sample, then
+                call the device's wait (``[rig] spin_fraction``); None: the device's wait alone.
 
         Raises:
-            ValueError: A period that is not a finite number > 0.
+            ValueError: A period that is not a finite number > 0, or a spin fraction outside [0, 1].
         """
         if not (isinstance(period_s, (int, float)) and 0.0 < period_s < float("inf")):
             raise ValueError(f"period_s = {period_s!r}: expected a finite number of seconds > 0")
+        if spin_fraction is not None and not (isinstance(spin_fraction, (int, float)) and 0.0 <= spin_fraction <= 1.0):
+            raise ValueError(f"spin_fraction = {spin_fraction!r}: expected None or a fraction of the period in [0, 1]")
+        # ns before the expected sample at which the pre-sleep ends (None: no pre-sleep)
+        self._spin_ns = None if spin_fraction is None else spin_fraction * period_s * 1e9
         self.period_s = float(period_s)
         self._period_ns = period_s * 1e9
         self._wait = wait_for_sample
@@ -98,6 +116,9 @@ class DeviceClock:
         self._window_min_ns = float("inf")
         self._tick_start_ns = 0
         self.failure: Exception | None = None  # the device's wait raised: the clock paces itself since
+        #: of ``misses``, the slots lost while the loop was already waiting before the sample was
+        #: due: the device delivered late or in a burst (the twin's board behind its world), not the loop
+        self.device_late = 0
 
     def start(self) -> None:
         """Begin counting; the first ``wait`` anchors the lateness grid."""
@@ -120,6 +141,14 @@ class DeviceClock:
         if self.failure is not None:
             late = self._sleep_to_next_slot()
         else:
+            spin = self._spin_ns
+            grid0 = self._grid0_ns
+            due_ns = grid0 + (self._samples + 1) * self._period_ns if grid0 is not None else None
+            if spin is not None and due_ns is not None:  # leave the core idle until near the sample
+                left_ns = due_ns - spin - self._ns()
+                if left_ns > 0.0:
+                    time.sleep(left_ns * 1e-9)
+            entered_ns = self._ns()
             try:
                 late = bool(self._wait())
             except Exception as err:
@@ -138,6 +167,8 @@ class DeviceClock:
             lost = max(1, slots)
             self._samples += lost
             late_ns -= lost * period
+            if due_ns is not None and entered_ns <= due_ns:  # the loop was waiting in time: the device skipped
+                self.device_late += lost
         elif slots:  # the device says nothing was lost: the samples came late, the grid moves
             self._grid0_ns += slots * period
             late_ns -= slots * period

@@ -175,6 +175,8 @@ def _figures(rate_hz: float, name: str, r: dict[str, Any]) -> dict[str, Any]:
         "max_frac": r["lateness_us"]["max"] / period_us,
         # the tick's own time (wake-up to the sample pushed), the clock's execution histogram of the same run
         "tick_p50_us": r["exec_us"]["p50"],
+        # a device-paced loop only: the misses that were the device's lateness, not the loop's (hil.runtime.clock_device)
+        **({"device_late": r["device_late"]} if r.get("device_late") is not None else {}),
     }
 
 
@@ -251,13 +253,17 @@ def perf_loop(rig_path: str, rates: list[float], seconds: float, json_path: str 
         print(_ratio_text(rate, rig, bare, width, "rig/bare"))
         load = rig_report["loop_cpu_s"] / max(rig_report["loop_wall_s"], 1e-9)  # the loop's share of its core
         print(f"{rate:8g} {'throttle':>{width}}   RT throttle {rt_throttle_finding(read_rt_throttle(), rate, load=load)}")
+        if rig.get("device_late") is not None:  # a device-paced rig: whose lateness the misses were
+            print(f"{rate:8g} {'device':>{width}}   of the rig's {rig['misses']} misses, {rig['device_late']} were samples "
+                  f"the clock's device delivered late while the loop was already waiting for them"
+                  + (" (the simulated board: its world process stepping late)" if cfg.simulated else ""))
         if fox is not None:
             print(_ratio_text(rate, fox, bare, width, "rig+foxglove/bare"))
             by_topic = ", ".join(f"{t} {n}" for t, n in sorted(client.counts.items()))
             print(f"{rate:8g} {'client':>{width}}   {client.total} messages received ({by_topic}), "
                   f"first /telemetry tick {client.first_tick}")
     if json_path:
-        keys = ("rate_hz", "loop", "miss_rate", "p99_frac", "p999_frac", "tick_p50_us")
+        keys = ("rate_hz", "loop", "miss_rate", "p99_frac", "p999_frac", "tick_p50_us", "device_late")
         extra = ("client_messages", "client_first_tick")
         with open(json_path, "w") as fh:
             json.dump([{k: r[k] for k in (*keys, *extra) if k in r} for r in rows], fh, indent=2)
