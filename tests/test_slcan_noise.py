@@ -104,6 +104,10 @@ def test_noise_between_frames_is_counted_and_every_frame_still_arrives(adapter: 
     try:
         real = view.real_bus
         assert isinstance(real, SlcanBus)  # what can://slcan/ opens
+        # the client's open sequence is on its way through the pty: a closed adapter drops the
+        # bus's frames, so the noise test starts once the adapter has read the open (the twin
+        # reads only what the line discipline holds, and a loaded host moves it in late)
+        _until(lambda: adapter.is_open, adapter.service, "the channel opened by the client")
         _interleaved(adapter, peer)
         got: list[can.Message] = []
 
