@@ -63,15 +63,30 @@ def recording_shortfall(path: str, expected_samples: int) -> str | None:
     try:
         with open(path, "rb") as fh:
             summary = make_reader(fh).get_summary()
-    except Exception as err:  # noqa: BLE001 - the reader's errors come in many types
-        return f"it cannot be read back ({type(err).__name__}: {err})"
+    except Exception:  # noqa: BLE001 - the reader's errors come in many types
+        # a summary cut off by the full disk: its last bytes read as a footer of any length
+        # (seen: "FOOTER record has length 6200146069028864"); the samples are counted from the
+        # front instead, as `hil recover` would keep them
+        summary = None
     if summary is None or summary.statistics is None:
-        return "it was not finished (no summary)"
+        try:
+            held = _samples_from_the_front(path)
+        except Exception as err:  # noqa: BLE001
+            return f"it cannot be read back ({type(err).__name__}: {err})"
+        return f"it holds {held} of the run's {expected_samples} samples and was not finished (no summary)"
     ids = [cid for cid, ch in summary.channels.items() if ch.topic == TELEMETRY_TOPIC]
     held = sum(summary.statistics.channel_message_counts.get(cid, 0) for cid in ids)
     if held < expected_samples:
         return f"it holds {held} of the run's {expected_samples} samples"
     return None
+
+
+def _samples_from_the_front(path: str) -> int:
+    """The /telemetry messages of the complete chunks of a recording without a readable summary."""
+    from hil.telemetry.recorder import read_messages
+    from hil.wire.schema import TELEMETRY_TOPIC
+
+    return sum(1 for _ in read_messages(path, topics=[TELEMETRY_TOPIC]))
 
 
 def existed(path: str | None) -> bool:

@@ -104,3 +104,35 @@ def test_a_world_that_cannot_be_started_is_a_transport_error_not_an_assertion() 
     finally:
         resource.setrlimit(resource.RLIMIT_NOFILE, (soft, hard))
     assert any("simulated world process could not be started" in s for s in seen), seen
+
+
+def test_a_summary_cut_by_the_full_disk_still_counts_the_samples_it_kept(tmp_path: Path) -> None:
+    """Beside a CPU hog the full disk once hit inside the summary itself: its last bytes read as
+    a footer of 6e15 bytes and the exit's line said "cannot be read back" instead of what the
+    file holds. Cut a finished recording inside its summary and the count still comes out."""
+    import io
+
+    from mcap.reader import make_reader
+
+    from hil.run_guards import recording_shortfall
+
+    record = tmp_path / "run.mcap"
+    cfg = load_config(DEFAULT_RIG)
+    cfg = dataclasses.replace(cfg, telemetry=dataclasses.replace(cfg.telemetry, enabled=False))
+    report: dict = {}
+    assert run(cfg, lockstep=True, duration_s=1.0, record_path=str(record), out=io.StringIO(), report=report) == 0
+    with open(record, "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        footer = reader.get_footer() if hasattr(reader, "get_footer") else None
+    assert summary is not None and summary.statistics is not None
+    held = sum(n for cid, n in summary.statistics.channel_message_counts.items()
+               if summary.channels[cid].topic == "/telemetry")
+    assert recording_shortfall(str(record), held) is None
+    start = footer.summary_start if footer is not None and footer.summary_start else os.path.getsize(record) - 200
+    for cut in (start + 1, start + 37, os.path.getsize(record) - 9):  # inside the summary, and the footer torn
+        data = record.read_bytes()
+        torn = tmp_path / f"torn{cut}.mcap"
+        torn.write_bytes(data[:cut])
+        why = recording_shortfall(str(torn), held + 1)
+        assert why is not None and why.startswith(f"it holds {held} of the run's {held + 1} samples"), why
