@@ -111,6 +111,7 @@ def test_a_summary_cut_by_the_full_disk_still_counts_the_samples_it_kept(tmp_pat
     a footer of 6e15 bytes and the exit's line said "cannot be read back" instead of what the
     file holds. Cut a finished recording inside its summary and the count still comes out."""
     import io
+    import struct
 
     from mcap.reader import make_reader
 
@@ -122,16 +123,16 @@ def test_a_summary_cut_by_the_full_disk_still_counts_the_samples_it_kept(tmp_pat
     report: dict = {}
     assert run(cfg, lockstep=True, duration_s=1.0, record_path=str(record), out=io.StringIO(), report=report) == 0
     with open(record, "rb") as fh:
-        reader = make_reader(fh)
-        summary = reader.get_summary()
-        footer = reader.get_footer() if hasattr(reader, "get_footer") else None
+        summary = make_reader(fh).get_summary()
+    data = record.read_bytes()
+    # the footer (opcode, length, summary_start, summary_offset_start, crc) sits before the 8-byte magic
+    start = struct.unpack_from("<Q", data, len(data) - 8 - 29 + 9)[0]
     assert summary is not None and summary.statistics is not None
     held = sum(n for cid, n in summary.statistics.channel_message_counts.items()
                if summary.channels[cid].topic == "/telemetry")
     assert recording_shortfall(str(record), held) is None
-    start = footer.summary_start if footer is not None and footer.summary_start else os.path.getsize(record) - 200
-    for cut in (start + 1, start + 37, os.path.getsize(record) - 9):  # inside the summary, and the footer torn
-        data = record.read_bytes()
+    assert 0 < start < len(data) - 37
+    for cut in (start + 1, start + 37, len(data) - 9):  # inside the summary, and the footer torn
         torn = tmp_path / f"torn{cut}.mcap"
         torn.write_bytes(data[:cut])
         why = recording_shortfall(str(torn), held + 1)
