@@ -241,7 +241,9 @@ def test_world_killed_is_a_device_fault_that_names_the_world(daemon) -> None:
     d = daemon()
     os.kill(d.child("hil-world"), signal.SIGKILL)
     assert d.finish() == 3, d.stderr
-    assert "the simulated world process is gone" in d.stderr
+    # the whole stderr on failure: beside a CPU hog a fresh-clone run once ended in a fault
+    # without these words, and pytest's truncated repr hid which fault it was
+    assert "the simulated world process is gone" in d.stderr, d.stderr
 
 
 def test_control_process_stalled_is_a_fault_that_says_the_loop_stalled(daemon) -> None:
