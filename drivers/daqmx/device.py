@@ -164,6 +164,7 @@ class DaqmxDevice(Device):
         self._force_scale = ch.LinearScale(s.ai_force_N_per_V, s.ai_force_offset_N)
         tol = ch.rail_tolerance_V(s.ai_min_V, s.ai_max_V)
         self._rails = (s.ai_min_V + tol, s.ai_max_V - tol)  # inside both: not clipped (read every tick)
+        self._force_range_N = s.force_range_N
         self._ai: Any = None
         self._ao: Any = None
         self._reader: Any = None
@@ -294,21 +295,9 @@ class DaqmxDevice(Device):
             else:
                 self._acquired = acquired
         pos_m, force_N = self._pos_b + self._pos_k * pos_V, self._force_b + self._force_k * force_V
-        problem = None
-        lo, hi = self._rails
-        if not (lo < pos_V < hi and lo < force_V < hi):
-            s = self.settings
-            for chan, v in ((s.ai_position_channel, pos_V), (s.ai_force_channel, force_V)):
-                end = ch.rail(v, s.ai_min_V, s.ai_max_V)
-                if end is not None:
-                    problem = f"{chan} at its {end:+g} V rail: reading clipped"
-                    if chan == s.ai_force_channel:
-                        problem += f" (a force at or beyond the probe's range ±{s.force_range_N:g} N)"
-                    break
-        if problem is None and not abs(force_N) <= self.settings.force_range_N:
-            s = self.settings
-            problem = (f"force.x = {force_N:.4g} N on {s.ai_force_channel}: beyond the probe's range "
-                       f"±{s.force_range_N:g} N")
+        lo, hi = self._rails  # inside the rails and the range (every healthy tick): nothing to judge
+        problem = None if lo < pos_V < hi and lo < force_V < hi and abs(force_N) <= self._force_range_N else \
+            ch.reading_problem(self.settings, pos_V, force_V, force_N)
         r = self._reading
         values = r.values
         values["position"] = pos_m

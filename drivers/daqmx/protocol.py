@@ -42,6 +42,7 @@ import math
 import re
 import urllib.parse
 from dataclasses import dataclass
+from typing import Any
 
 URL_FORM = "daqmx://<device>, e.g. daqmx://Dev1"
 _DEVICE_RE = re.compile(r"^[A-Za-z0-9_]+$")
@@ -250,4 +251,27 @@ def rail(volts: float, min_V: float, max_V: float) -> float | None:
         return max_V
     if volts <= min_V + tol:
         return min_V
+    return None
+
+
+def reading_problem(settings: Any, pos_V: float, force_V: float, force_N: float) -> str | None:
+    """What is wrong with one AI sample (a channel at its rail, the force beyond the probe's
+    range), or None; the driver and its fast twin both judge a sample by this.
+
+    Args:
+        settings: the DAQ device's settings (channel names, AI range, ``force_range_N``).
+        pos_V: the position monitor's volts.
+        force_V: the force channel's volts.
+        force_N: the force those volts scale to, N.
+    """
+    s = settings
+    for chan, v in ((s.ai_position_channel, pos_V), (s.ai_force_channel, force_V)):
+        end = rail(v, s.ai_min_V, s.ai_max_V)
+        if end is not None:
+            problem = f"{chan} at its {end:+g} V rail: reading clipped"
+            if chan == s.ai_force_channel:
+                problem += f" (a force at or beyond the probe's range ±{s.force_range_N:g} N)"
+            return problem
+    if not abs(force_N) <= s.force_range_N:
+        return f"force.x = {force_N:.4g} N on {s.ai_force_channel}: beyond the probe's range ±{s.force_range_N:g} N"
     return None

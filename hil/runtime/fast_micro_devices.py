@@ -49,6 +49,7 @@ class FastDaqDevice(Device):
         self._ao_k, self._ao_b = s.ao_m_per_V, s.ao_offset_m
         tol = ch.rail_tolerance_V(s.ai_min_V, s.ai_max_V)
         self._rails = (s.ai_min_V + tol, s.ai_max_V - tol)
+        self._force_range_N = s.force_range_N
         self._acquired: int | None = None
         self._last_V: float | None = None
 
@@ -68,18 +69,9 @@ class FastDaqDevice(Device):
         if fresh:
             self._acquired = count
         pos_m, force_N = self._pos_b + self._pos_k * pos_V, self._force_b + self._force_k * force_V
-        s, problem = self.settings, None
-        lo, hi = self._rails
-        if not (lo < pos_V < hi and lo < force_V < hi):
-            for chan, v in ((s.ai_position_channel, pos_V), (s.ai_force_channel, force_V)):
-                end = ch.rail(v, s.ai_min_V, s.ai_max_V)
-                if end is not None:
-                    problem = f"{chan} at its {end:+g} V rail: reading clipped"
-                    if chan == s.ai_force_channel:
-                        problem += f" (a force at or beyond the probe's range ±{s.force_range_N:g} N)"
-                    break
-        if problem is None and not abs(force_N) <= s.force_range_N:
-            problem = f"force.x = {force_N:.4g} N on {s.ai_force_channel}: beyond the probe's range ±{s.force_range_N:g} N"
+        lo, hi = self._rails  # inside the rails and the range (every healthy tick): nothing to judge
+        problem = None if lo < pos_V < hi and lo < force_V < hi and abs(force_N) <= self._force_range_N else \
+            ch.reading_problem(self.settings, pos_V, force_V, force_N)
         return Reading({"position": pos_m, "force.x": force_N}, fresh=fresh, problem=problem)
 
     def write(self, values: Mapping[str, float]) -> None:
