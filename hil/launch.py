@@ -65,6 +65,13 @@ EXIT_OK, EXIT_CONFIG, EXIT_FAULT, EXIT_SIDECAR = 0, 2, 3, 4
 SIDECAR_START_TIMEOUT_S = 30.0
 
 
+def _counted_since(before: dict[str, int] | None, now: dict[str, int] | None) -> dict[str, int] | None:
+    """The counts of ``now`` less those of ``before`` (the same keys; None when either is)."""
+    if before is None or now is None:
+        return None
+    return {k: v - before.get(k, 0) for k, v in now.items()}
+
+
 def default_record_path(cfg: RigConfig) -> str:
     """``<dir>/<rig>-<date>-<time>.<ms>.mcap``, with ``-2``, ``-3``... if that name is taken."""
     now = time.time()
@@ -308,6 +315,7 @@ class _Run:
             # every object of the process (real time disables it: hil.system.rt.setup_realtime)
             gc.freeze()
         wall0, cpu0 = time.perf_counter(), time.process_time()
+        world0 = rig.world_timing()  # the world's counts before the loop's first tick
         try:
             result = loop.run()
         finally:
@@ -325,7 +333,8 @@ class _Run:
                                lateness_us=clock.lateness.summary(), exec_us=clock.execution.summary(),
                                final_mode=result.final_mode, fault=result.fault, realtime=granted,
                                loop_wall_s=loop_wall_s, loop_cpu_s=loop_cpu_s,
-                               device_late=getattr(clock, "device_late", None))
+                               device_late=getattr(clock, "device_late", None),
+                               world_timing=_counted_since(world0, rig.world_timing()))
         status = EXIT_OK
         found = rig.disable()
         drive = cfg.force_axis.command.device

@@ -47,8 +47,14 @@ def test_perf_loop_of_a_device_paced_rig_names_the_devices_lateness(tmp_path: Pa
     assert main(["perf", "loop", "--rates", "10000", "--seconds", "0.5", "--json", str(out), "--rig", str(rig)]) == 0
     rows = {r["loop"]: r for r in json.loads(out.read_text())}
     assert "device_late" not in rows["bare"]  # the bare loop keeps its own time
-    assert isinstance(rows["seed003"]["device_late"], int)  # of the misses, the board's share
-    assert "were samples the clock's device delivered late" in capsys.readouterr().out
+    assert isinstance(rows["seed003"]["device_late"], int)  # of the misses, those lost inside the wait
+    # the simulated board's own counts, over the loop's run only (before its first tick none count)
+    assert isinstance(rows["seed003"]["late_samples"], int) and isinstance(rows["seed003"]["late_commands"], int)
+    assert rows["seed003"]["late_samples"] >= 0 and rows["seed003"]["late_commands"] >= 0
+    assert "late_samples" not in rows["bare"]
+    text = capsys.readouterr().out
+    assert "lost while the loop was already waiting for them" in text
+    assert "the simulated board published" in text
 
 
 def test_perf_loop_with_a_foxglove_client_attached(tmp_path: Path, capsys, monkeypatch) -> None:

@@ -51,7 +51,8 @@ from hil.system.signals import children_deaf
 from sim_devices.faults import FaultSpec
 from sim_devices.twins.base import open_endpoint
 from sim_devices.worlds.base import WorldBase, twins_made
-from sim_devices.worlds.process import STATUS_FAULTS_FIRED, STATUS_MAX_LAG_S, STATUS_RESYNCS, STATUS_SIZE, run_world_process
+from sim_devices.worlds.process import (STATUS_FAULTS_FIRED, STATUS_LATE_COMMANDS, STATUS_LATE_EDGES, STATUS_MAX_LAG_S,
+                                        STATUS_RESYNCS, STATUS_SIZE, run_world_process)
 from sim_devices.worlds.registry import make_world
 
 #: how long the real-time world process may take to come up, s
@@ -103,6 +104,7 @@ class Rig:
         self._stop: Any = None
         self._closed = False
         self._status: Any = None  # the real-time world's status array (sim_devices.worlds.process.STATUS_*)
+        self._edge_paced = False  # the real-time world publishes at its clock edges (world_timing)
         self._faults_reported = 0
         self.faults = tuple(faults)
         self._period = cfg.period_s
@@ -164,6 +166,7 @@ class Rig:
             raise TransportError(f"simulated world process exited at start (status {self._proc.exitcode})") from None
         finally:
             parent_conn.close()
+        self._edge_paced = bool(info.get("edge_paced"))
         return dict(info["endpoints"])
 
     # -- roles -----------------------------------------------------------------------------------
@@ -256,6 +259,16 @@ class Rig:
             return ""
         return (f"; the simulated world itself fell up to {lag * 1e3:.1f} ms behind the wall clock "
                 f"(resynchronised {resyncs} times): the machine, not the controller, was late")
+
+    def world_timing(self) -> dict[str, int] | None:
+        """An edge-paced real-time world's counts so far (``sim_devices.worlds.process``):
+        ``late_samples``, its samples published over half a step after their clock edge, and
+        ``late_commands``, the runtime's commands that came after the world had begun the step
+        (they reach the next one); None for a lockstep world or none."""
+        if self._status is None or not self._edge_paced:
+            return None
+        return {"late_samples": int(self._status[STATUS_LATE_EDGES]),
+                "late_commands": int(self._status[STATUS_LATE_COMMANDS])}
 
     def f_true(self) -> float:
         return self.world.f_true_N if self.world is not None else float("nan")

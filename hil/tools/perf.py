@@ -177,6 +177,8 @@ def _figures(rate_hz: float, name: str, r: dict[str, Any]) -> dict[str, Any]:
         "tick_p50_us": r["exec_us"]["p50"],
         # a device-paced loop only: the misses that were the device's lateness, not the loop's (hil.runtime.clock_device)
         **({"device_late": r["device_late"]} if r.get("device_late") is not None else {}),
+        # an edge-paced simulated world only: its late samples and the commands it had to step without
+        **(dict(r["world_timing"]) if r.get("world_timing") else {}),
     }
 
 
@@ -254,16 +256,21 @@ def perf_loop(rig_path: str, rates: list[float], seconds: float, json_path: str 
         load = rig_report["loop_cpu_s"] / max(rig_report["loop_wall_s"], 1e-9)  # the loop's share of its core
         print(f"{rate:8g} {'throttle':>{width}}   RT throttle {rt_throttle_finding(read_rt_throttle(), rate, load=load)}")
         if rig.get("device_late") is not None:  # a device-paced rig: whose lateness the misses were
-            print(f"{rate:8g} {'device':>{width}}   of the rig's {rig['misses']} misses, {rig['device_late']} were samples "
-                  f"the clock's device delivered late while the loop was already waiting for them"
-                  + (" (the simulated board: its world process stepping late)" if cfg.simulated else ""))
+            print(f"{rate:8g} {'device':>{width}}   of the rig's {rig['misses']} misses, {rig['device_late']} were slots "
+                  f"lost while the loop was already waiting for them (the device late, or the loop's core "
+                  f"stalled inside the wait)")
+        if rig.get("late_samples") is not None:  # the simulated board's own count (sim_devices.worlds.process)
+            print(f"{rate:8g} {'world':>{width}}   the simulated board published {rig['late_samples']} samples over "
+                  f"half a period late; {rig['late_commands']} of the loop's commands came after the world had "
+                  f"begun the step (they reached the next one)")
         if fox is not None:
             print(_ratio_text(rate, fox, bare, width, "rig+foxglove/bare"))
             by_topic = ", ".join(f"{t} {n}" for t, n in sorted(client.counts.items()))
             print(f"{rate:8g} {'client':>{width}}   {client.total} messages received ({by_topic}), "
                   f"first /telemetry tick {client.first_tick}")
     if json_path:
-        keys = ("rate_hz", "loop", "miss_rate", "p99_frac", "p999_frac", "tick_p50_us", "device_late")
+        keys = ("rate_hz", "loop", "miss_rate", "p99_frac", "p999_frac", "tick_p50_us", "device_late", "late_samples",
+                "late_commands")
         extra = ("client_messages", "client_first_tick")
         with open(json_path, "w") as fh:
             json.dump([{k: r[k] for k in (*keys, *extra) if k in r} for r in rows], fh, indent=2)

@@ -73,8 +73,11 @@ STAGE_BANDWIDTH_HZ = 300.0
 STAGE_DAMPING_RATIO = 0.7
 ENV_DAMPING_NS_PER_M = 2e-3
 POSITION_NOISE_M = 1e-9
-#: noise draws are taken from the generator in blocks of this many (cheap scalar access)
-_NOISE_BLOCK = 4096
+#: noise draws are taken from the generator in blocks of this many (cheap scalar access). Small,
+#: because a real-time world draws a block inside one 100 µs step: 4096 took 83-196 µs on the
+#: 2-vCPU VM (a late sample every 0.2 s at 10 kHz, issue 18), 256 takes 7-14 µs, with the same
+#: cost per draw; the values do not depend on the block (the generator fills them in order)
+_NOISE_BLOCK = 256
 
 
 def _check(name: str, value: float, lo: float, hi: float, *, lo_open: bool = False) -> float:

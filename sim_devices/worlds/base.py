@@ -42,8 +42,10 @@ from sim_devices.worlds.parts import Binding
 DEVICE_STEP_S = 1e-3
 #: physics sub-step for stiff contact, s
 PHYSICS_SUBSTEP_S = 1e-4
-#: sensor samples whose noise is drawn at once (1 s at the 1 kHz device step)
-NOISE_BLOCK = 1000
+#: sensor samples whose noise is drawn at once (0.1 s at the 1 kHz device step): a real-time world
+#: draws a block inside one step, and 1000 samples took 256-837 µs of a 1 ms step on the 2-vCPU VM,
+#: 100 take 21-79 µs, at a lower cost per sample (issue 18)
+NOISE_BLOCK = 100
 _NO_NOISE = (0.0,) * 6
 #: which twins a world being built makes: "wire" (``sim_devices.twins``, the protocols) or "fast"
 #: (``sim_devices.fast``, plain models). A context variable, set by ``twins_made``, so neither the
@@ -89,6 +91,11 @@ class WorldBase:
     """What every plant's world shares: the twins by device name, the fault schedule, the clock."""
 
     step_s: float = DEVICE_STEP_S
+    #: the world's device step is a sample clock that paces the control loop (a DAQ board's):
+    #: such a world also has ``hold_edges()``, ``step_next()``, ``clock_edge()`` and
+    #: ``commands_written()`` (``sim_devices.worlds.microscale``), and in real time
+    #: ``run_world_process`` computes each step ahead of its clock edge and publishes at the edge
+    edge_paced: bool = False
 
     def __init__(self, scenario: Any, *, realtime: bool) -> None:
         b = scenario.binding

@@ -40,6 +40,10 @@ their sources; this table only names them):
 
 Decisions taken here (the moving surface, issue 19; the per-step cost, issue 18):
 
+* In real time the world process holds the board's clock edge (``hold_edges``): a step stages its
+  samples and ``clock_edge()`` publishes them at the step's edge, so the sample the loop waits for
+  comes on the board's clock and not after the step's Python (``sim_devices.worlds.process``,
+  ``_run_edge_paced``). Lockstep does not hold them: there a step publishes as it always did.
 * The board's channels are looked up once, at construction (``channel_index``), and each step
   writes and reads them by index (``set_ai_at``, ``ao_at``): the same values, no name parsed or
   cached-looked-up 30 000 times a simulated second.
@@ -215,6 +219,8 @@ class MicroWorld(WorldBase):
         daq_settings = b.devices[self.daq_name][1]
         self._s = daq_settings
         self.board = self.twins[self.daq_name].twin.board
+        self._edges_held = False  # hold_edges(): the world process publishes at the clock edge
+        self._edge_due = False  # a held step's samples are staged, not yet published
         board = self.board
         s = daq_settings
         # the board's channels and the scales, looked up once (the per-step calls take indices)
@@ -260,8 +266,35 @@ class MicroWorld(WorldBase):
             self.amp.position_m = self.plant.true_stage_m
             self.amp.advance_to(tk)
         self._publish_samples(tk)
-        self.board.tick()
+        if self._edges_held:
+            self._edge_due = True
+        else:
+            self.board.tick()
         self.t_s = tk
+
+    # -- the board's clock edge held (real time: sim_devices.worlds.process) ----------------------
+    edge_paced = True
+
+    def hold_edges(self) -> None:
+        """From now on a step stages its samples and ``clock_edge()`` publishes them (real time only)."""
+        self._edges_held = True
+
+    def step_next(self) -> None:
+        """The next device step now, its samples staged for the next ``clock_edge()``."""
+        k = self._k + 1
+        self._k = k
+        self._step(k * self.step_s)
+
+    def clock_edge(self) -> None:
+        """The board's sample clock: the staged samples of the last step become the newest sample."""
+        if self._edge_due:
+            self._edge_due = False
+            self.board.tick()
+
+    def commands_written(self) -> int | None:
+        """How many output writes the runtime has made, when the stage follows them (the DAQ's
+        output drives the amplifier's modulation input), else None (nothing to wait for)."""
+        return self.board.writes() if self.mod_wired else None
 
     def state(self) -> dict[str, Any]:
         """For tests: the plant's truth now."""

@@ -17,14 +17,21 @@ Decisions taken here:
   wherever they meet. Attempted and reported (one ``hil-world: real-time:`` line on stderr,
   the daemon's journal), never required, as the loop's own setup is. It is set in the world's
   own process before the twins start, so any thread a twin starts inherits it.
+* An edge-paced world (its board's sample clock paces the loop: seed 003's DAQ) runs each step
+  ahead of its clock edge and publishes at the edge (``_run_edge_paced``); the others step at
+  their deadline, as a drive's cycle or a sensor's frame comes when its step is done.
+* No garbage collection in the world once it is built (frozen, then disabled, as the loop's
+  process in ``hil.system.rt``): a collection at 10 kHz is several steps long.
 * Its core: ``HIL_WORLD_CPU`` in its environment when set (the runtime sets it to a core of the
   world's own where there is one: ``hil.system.cores``), else the ``cpu`` it is given.
 """
 from __future__ import annotations
 
+import gc
 import os
 import sys
 import time
+from collections.abc import Callable
 from multiprocessing.connection import Connection
 from typing import Any
 
@@ -43,8 +50,20 @@ WORLD_SPIN_S = 30e-6
 #: how often the world checks whether it was told to stop, s of world time (at least every step):
 #: a stop waits this much longer, far inside WORLD_STOP_TIMEOUT_S
 STOP_CHECK_S = 1e-3
-#: slots of the world process's status array (a shared ``RawArray('d')`` the runtime reads)
-STATUS_MAX_LAG_S, STATUS_RESYNCS, STATUS_FAULTS_FIRED, STATUS_T_S, STATUS_SIZE = 0, 1, 2, 3, 4
+#: an edge-paced world (``WorldBase.edge_paced``: its board's sample clock paces the loop) starts a
+#: step's physics when the runtime's command of the period is written, at the latest this
+#: fraction of a step before the step's clock edge: the world's step took 34 µs at p50 and 57 µs
+#: at p99 of the 100 µs at 10 kHz (seed 003, issue 18), the loop writes its command some 20 µs
+#: after its wake-up
+EDGE_LEAD_FRACTION = 0.5
+#: an edge-paced world's sample published more than this fraction of a step after its edge is
+#: counted late (``STATUS_LATE_EDGES``): the loop, paced by it, then woke that late
+LATE_EDGE_FRACTION = 0.5
+#: slots of the world process's status array (a shared ``RawArray('d')`` the runtime reads). An
+#: edge-paced world also counts its steps begun at their cut without the period's command
+#: (STATUS_LATE_COMMANDS) and its samples published late (STATUS_LATE_EDGES)
+(STATUS_MAX_LAG_S, STATUS_RESYNCS, STATUS_FAULTS_FIRED, STATUS_T_S, STATUS_LATE_COMMANDS, STATUS_LATE_EDGES,
+ STATUS_SIZE) = range(7)
 
 
 def _deaf_to() -> set[int]:
@@ -150,19 +169,32 @@ def run_world_process(
     granted = _realtime(cpu)
     print("hil-world: real-time: " + ", ".join(f"{k} {v}" for k, v in granted.items()), file=sys.stderr, flush=True)
     world = make_world(scenario, realtime=True)
+    # as the loop's process (hil.system.rt): no collection pauses a step; what exists now is
+    # never scanned again. At 10 kHz a collection is several steps long
+    gc.collect()
+    gc.freeze()
+    gc.disable()
     step_s = world.step_s
     spin_s = min(WORLD_SPIN_S, 0.5 * step_s)
     parent = os.getppid()
+    # the stop's three checks (the parent alive, the pipe, a SIGTERM from the parent) cost two
+    # syscalls and a selector set-up: at 10 kHz they were an eighth of the world's time
+    # (cProfile of seed 003's world process), so they run once per STOP_CHECK_S of steps
+    check_every = max(1, int(STOP_CHECK_S / step_s + 1e-9))
+
+    def running(n: int) -> bool:
+        return bool(n % check_every) or (os.getppid() == parent and not stop.poll() and not _term_from(parent))
+
     try:
-        conn.send({"endpoints": world.endpoints, "realtime": granted})  # the runtime may report it with its own
+        # the runtime may report the real-time outcomes with its own, and the edge counts (STATUS_LATE_*)
+        conn.send({"endpoints": world.endpoints, "realtime": granted, "edge_paced": world.edge_paced})
+        if world.edge_paced:
+            _run_edge_paced(world, running, pacing, spin_s, resync_after_s, status)
+            return
         t0 = time.perf_counter()
         n = 0
         max_lag = 0.0
-        # the stop's three checks (the parent alive, the pipe, a SIGTERM from the parent) cost two
-        # syscalls and a selector set-up: at 10 kHz they were an eighth of the world's time
-        # (cProfile of seed 003's world process), so they run once per STOP_CHECK_S of steps
-        check_every = max(1, int(STOP_CHECK_S / step_s + 1e-9))
-        while n % check_every or (os.getppid() == parent and not stop.poll() and not _term_from(parent)):
+        while running(n):
             n += 1
             deadline = t0 + n * step_s
             delay = deadline - time.perf_counter()
@@ -187,3 +219,74 @@ def run_world_process(
     finally:
         world.close()
         conn.close()
+
+
+def _run_edge_paced(world: Any, running: Callable[[int], bool], pacing: str, spin_s: float,
+                    resync_after_s: float, status: Any) -> None:
+    """The steps of an edge-paced world: each computed ahead of its clock edge, published at it.
+
+    A DAQ board samples at its clock's edge, and the sample is there at once; the world's Python
+    step (physics, the amplifier's serial line) takes 34-57 µs of the 100 µs at 10 kHz, so a step
+    begun at its edge published its sample that late, and as jittery: the loop, paced by that
+    sample, saw a wake-up lateness p99 of 0.2-0.3 T and missed samples the world published in
+    bursts (issue 18). Here a step's physics starts once the runtime has written the period's
+    command (the board's writes counter moved) or at its cut (``EDGE_LEAD_FRACTION`` of a step
+    before the edge), whichever comes first, and ``clock_edge()`` publishes its samples at the
+    edge. The command a step integrates is the one it did before (the period's, written after
+    the last edge), so the dynamics and the lockstep runs are unchanged; a command written after
+    the cut reaches the next step instead (it had until the edge before, which a real HWTSP
+    board's -209801 would not allow either), counted in ``STATUS_LATE_COMMANDS``. A world whose
+    stage does not follow the board's output (``commands_written()`` None) steps right after the
+    edge. Behind the wall clock, steps run back to back, each published at once, as before.
+    """
+    world.hold_edges()
+    step_s = world.step_s
+    lead_s = EDGE_LEAD_FRACTION * step_s
+    late_edge_s = LATE_EDGE_FRACTION * step_s
+    pc = time.perf_counter
+    written = world.commands_written
+    seen = written()
+    writing = False  # the last step had the runtime's command in time
+    max_lag = 0.0
+    t0 = pc()
+    n = 0
+    while running(n):
+        n += 1
+        edge = t0 + n * step_s
+        if seen is not None:  # wait for the period's command, up to the cut
+            cut = edge - lead_s
+            now = written()
+            while now == seen and pc() < cut:
+                now = written()
+            if now == seen:
+                # counted while the runtime writes every period: not before its first write or
+                # after its last (then every step would count)
+                if writing and status is not None:
+                    status[STATUS_LATE_COMMANDS] += 1
+                writing = False
+            else:
+                writing = True
+            seen = now
+        world.service()
+        world.step_next()
+        delay = edge - pc()
+        if delay > 0:
+            if pacing == "sleep" and delay > spin_s:
+                time.sleep(delay - spin_s)
+            while pc() < edge:
+                pass
+        elif delay < -resync_after_s:  # fell far behind (machine stalled): resynchronise, do not burst
+            t0 += -delay
+            if status is not None:
+                status[STATUS_RESYNCS] += 1
+        world.clock_edge()
+        lag = pc() - edge  # the sample's lateness, a sleep's overshoot included
+        world.service()
+        if status is not None:
+            if lag > max_lag:
+                max_lag = lag
+                status[STATUS_MAX_LAG_S] = max_lag
+            if lag > late_edge_s:
+                status[STATUS_LATE_EDGES] += 1
+            status[STATUS_FAULTS_FIRED] = len(world.faults.fired)
+            status[STATUS_T_S] = world.t_s

@@ -243,6 +243,11 @@ class SimDaq:
         """``ao`` of output ``k`` (``channel_index``)."""
         return _seq_read(self._buf, self._u32, _OUT, _OUTPUT, _WRITES)[1][k]
 
+    def writes(self) -> int:
+        """Output writes so far (the runtime's count; one aligned load, no sequence lock: the
+        counter only grows, and an aligned 8-byte load is never torn on x86-64)."""
+        return self._u64[_WRITES // 8]
+
     def tick(self) -> None:
         """One sample clock: the inputs set so far become the newest sample."""
         self._ticked += 1
