@@ -54,6 +54,7 @@ def test_perf_loop_of_a_device_paced_rig_names_the_devices_lateness(tmp_path: Pa
     assert "late_samples" not in rows["bare"]
     text = capsys.readouterr().out
     assert "lost while the loop was already waiting for them" in text
+    assert "the 2x target" in text  # 10 kHz: issue 18's target, not the 1.5x of the slower rates
     assert "the simulated board published" in text
 
 

@@ -117,7 +117,8 @@ class DeviceClock:
         self._tick_start_ns = 0
         self.failure: Exception | None = None  # the device's wait raised: the clock paces itself since
         #: of ``misses``, the slots lost while the loop was already waiting before the sample was
-        #: due: the device delivered late or in a burst (the twin's board behind its world), not the loop
+        #: due: the device delivered late or in a burst (the twin's board behind its world), or
+        #: the loop's own core stalled inside the wait (a host that pauses the vCPU), not its tick
         self.device_late = 0
 
     def start(self) -> None:

@@ -184,6 +184,14 @@ def _figures(rate_hz: float, name: str, r: dict[str, Any]) -> dict[str, Any]:
 
 #: lateness ratios are taken against at least this fraction of the period (see the module docstring)
 LATENESS_FLOOR_FRACTION = 0.01
+#: the rig/bare target on miss rate and p99: 1.5x up to 1 kHz (the loop's own issue), 2x above it
+#: (issue 18's 10 kHz rig, whose clock is a simulated board in another process)
+RATIO_TARGET, RATIO_TARGET_FAST, FAST_RATE_HZ = 1.5, 2.0, 1000.0
+
+
+def ratio_target(rate_hz: float) -> float:
+    """The rig/bare target at ``rate_hz`` (``RATIO_TARGET`` up to ``FAST_RATE_HZ``, then ``RATIO_TARGET_FAST``)."""
+    return RATIO_TARGET if rate_hz <= FAST_RATE_HZ else RATIO_TARGET_FAST
 
 
 def _ratio(a: float, b: float, floor: float) -> float:
@@ -200,9 +208,10 @@ def _ratio_text(rate: float, f: dict[str, Any], bare: dict[str, Any], width: int
     miss_ratio = _ratio(f["miss_rate"], bare["miss_rate"], 1.0 / max(n, 1))
     p99_ratio = _ratio(f["p99_frac"], bare["p99_frac"], LATENESS_FLOOR_FRACTION)
     p999_ratio = _ratio(f["p999_frac"], bare["p999_frac"], LATENESS_FLOOR_FRACTION)
-    verdict = "within" if miss_ratio <= 1.5 and p99_ratio <= 1.5 else "NOT within"
+    target = ratio_target(rate)
+    verdict = "within" if miss_ratio <= target and p99_ratio <= target else "NOT within"
     return (f"{rate:8g} {'ratio':>{width}}   {what}: miss_rate {miss_ratio:.2f}x, p99 {p99_ratio:.2f}x, "
-            f"p99.9 {p999_ratio:.2f}x  ({verdict} the 1.5x target)")
+            f"p99.9 {p999_ratio:.2f}x  ({verdict} the {target:g}x target)")
 
 
 def perf_loop(rig_path: str, rates: list[float], seconds: float, json_path: str | None, *, foxglove: bool = False) -> int:
