@@ -131,3 +131,62 @@ def test_the_world_process_steps_on_its_edges_and_follows_the_runtimes_writes() 
             proc.join(BOUND_S)
         stop_w.close()
     assert proc.exitcode == 0
+
+
+def test_a_sample_published_before_its_edge_is_shown_from_the_edge() -> None:
+    """``SimDaq.clock_edges``: every read of the runtime's side gives the sample before until the
+    newest one's edge, then the newest; period 0 shows each sample as it is published."""
+    board = SimDaq(shared=True)
+    view = SimDaq.attach(board.name)  # the runtime's side
+    try:
+        board.set_ai_at(0, 1.0)
+        board.tick()  # sample 1 at once: no clock yet
+        assert view.sample_count == 1 and view.sample(1) == (1, (1.0,))
+        now = time.perf_counter_ns()
+        period = 10**9  # edge 1 is now, edge 2 a second from now: sample 2 stays hidden here
+        board.clock_edges(now - period, period)
+        board.set_ai_at(0, 2.0)
+        board.tick()
+        assert view.sample_count == 1
+        assert view.sample(1) == (1, (1.0,)) and view.sample()[1][:2] == (1.0, 0.0)
+        assert view.history(1, 1) == [view.sample()[1]]
+        try:
+            view.history(1, 2)
+        except Exception as err:  # noqa: BLE001 - nidaqmx's DaqError, or the twin's stand-in
+            assert getattr(err, "error_code", None) == -200284, err
+        else:
+            raise AssertionError("a hidden sample was read from the ring")
+        board.clock_edges(now - 2 * period, period)  # the grid moved back: edge 2 has passed
+        assert view.sample_count == 2 and view.sample(1) == (2, (2.0,))
+        board.clock_edges(0, 0)  # no clock: as published
+        board.set_ai_at(0, 3.0)
+        board.tick()
+        assert view.sample(1) == (3, (3.0,))
+    finally:
+        view.close()
+        board.close()
+
+
+def test_a_task_reads_the_sample_of_the_last_edge() -> None:
+    """The twin's nidaqmx task (its inline read of the newest sample) holds to the clock too."""
+    from sim_devices.twins.daqmx.twin import SimNidaqmx
+
+    board = SimDaq(shared=True)
+    api = SimNidaqmx(SimDaq.attach(board.name), realtime=True)
+    try:
+        board.set_ai_at(0, 1.0)
+        board.tick()
+        task = api.Task("t")
+        task.ai_channels.add_ai_voltage_chan("Dev1/ai0")
+        task.start()
+        now = time.perf_counter_ns()
+        board.clock_edges(now - 10**9, 10**9)
+        board.set_ai_at(0, 2.0)
+        board.tick()  # sample 2, hidden for a second
+        assert abs(task.read() - 1.0) < 1e-3  # the 16-bit code of 1 V
+        board.clock_edges(now - 2 * 10**9, 10**9)
+        assert abs(task.read() - 2.0) < 1e-3
+        task.close()
+    finally:
+        api.board.close()
+        board.close()

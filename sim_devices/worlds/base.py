@@ -92,9 +92,9 @@ class WorldBase:
 
     step_s: float = DEVICE_STEP_S
     #: the world's device step is a sample clock that paces the control loop (a DAQ board's):
-    #: such a world also has ``hold_edges()``, ``step_next()``, ``clock_edge()`` and
-    #: ``commands_written()`` (``sim_devices.worlds.microscale``), and in real time
-    #: ``run_world_process`` computes each step ahead of its clock edge and publishes at the edge
+    #: such a world also has ``hold_edges()``, ``clock_edges()``, ``step_next()``, ``clock_edge()``
+    #: and ``commands_written()`` (``sim_devices.worlds.microscale``), and in real time
+    #: ``run_world_process`` computes each step ahead of its clock edge, shown from the edge
     edge_paced: bool = False
 
     def __init__(self, scenario: Any, *, realtime: bool) -> None:

@@ -41,9 +41,10 @@ their sources; this table only names them):
 Decisions taken here (the moving surface, issue 19; the per-step cost, issue 18):
 
 * In real time the world process holds the board's clock edge (``hold_edges``): a step stages its
-  samples and ``clock_edge()`` publishes them at the step's edge, so the sample the loop waits for
-  comes on the board's clock and not after the step's Python (``sim_devices.worlds.process``,
-  ``_run_edge_paced``). Lockstep does not hold them: there a step publishes as it always did.
+  samples and ``clock_edge()`` publishes them, ahead of the step's edge, and the board shows them
+  from the edge (``clock_edges``), so the sample the loop waits for comes on the board's clock and
+  not after the step's Python (``sim_devices.worlds.process``, ``_run_edge_paced``). Lockstep
+  does not hold them: there a step publishes as it always did.
 * The board's channels are looked up once, at construction (``channel_index``), and each step
   writes and reads them by index (``set_ai_at``, ``ao_at``): the same values, no name parsed or
   cached-looked-up 30 000 times a simulated second.
@@ -284,6 +285,11 @@ class MicroWorld(WorldBase):
         k = self._k + 1
         self._k = k
         self._step(k * self.step_s)
+
+    def clock_edges(self, edge0_ns: int, period_ns: int) -> None:
+        """The board shows sample n from ``edge0_ns + n * period_ns`` (``perf_counter_ns``) on, and
+        a step's sample may be published before (``SimDaq.clock_edges``)."""
+        self.board.clock_edges(edge0_ns, period_ns)
 
     def clock_edge(self) -> None:
         """The board's sample clock: the staged samples of the last step become the newest sample."""

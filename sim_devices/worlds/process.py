@@ -44,8 +44,9 @@ WORLD_CPU_ENV = "HIL_WORLD_CPU"
 
 #: the world sleeps to this long before each step, then spins to it, s (at most half a step). A
 #: FIFO sleep with 1 ns slack on the 2-vCPU VMs overshot by 8 µs at p50 and 24-29 µs at p99
-#: (issue 18, measured under load): 30 µs of spin keeps the 10 kHz board's sample clock on time
-#: at 30 % of a core, and costs a 1 kHz world 3 %.
+#: (issue 18, measured under load): 30 µs of spin kept the 10 kHz board's sample clock on time
+#: at 30 % of a core, and costs a 1 kHz world 3 %. An edge-paced world does not spin to its edges
+#: (``_run_edge_paced``: the board shows a sample from its edge).
 WORLD_SPIN_S = 30e-6
 #: how often the world checks whether it was told to stop, s of world time (at least every step):
 #: a stop waits this much longer, far inside WORLD_STOP_TIMEOUT_S
@@ -189,7 +190,7 @@ def run_world_process(
         # the runtime may report the real-time outcomes with its own, and the edge counts (STATUS_LATE_*)
         conn.send({"endpoints": world.endpoints, "realtime": granted, "edge_paced": world.edge_paced})
         if world.edge_paced:
-            _run_edge_paced(world, running, pacing, spin_s, resync_after_s, status)
+            _run_edge_paced(world, running, pacing, resync_after_s, status)
             return
         t0 = time.perf_counter()
         n = 0
@@ -221,40 +222,56 @@ def run_world_process(
         conn.close()
 
 
-def _run_edge_paced(world: Any, running: Callable[[int], bool], pacing: str, spin_s: float,
-                    resync_after_s: float, status: Any) -> None:
-    """The steps of an edge-paced world: each computed ahead of its clock edge, published at it.
+def _run_edge_paced(world: Any, running: Callable[[int], bool], pacing: str, resync_after_s: float,
+                    status: Any) -> None:
+    """The steps of an edge-paced world: each computed ahead of its clock edge, shown from the edge.
 
     A DAQ board samples at its clock's edge, and the sample is there at once; the world's Python
-    step (physics, the amplifier's serial line) takes 34-57 µs of the 100 µs at 10 kHz, so a step
+    step (physics, the amplifier's serial line) takes 23-57 µs of the 100 µs at 10 kHz, so a step
     begun at its edge published its sample that late, and as jittery: the loop, paced by that
-    sample, saw a wake-up lateness p99 of 0.2-0.3 T and missed samples the world published in
-    bursts (issue 18). Here a step's physics starts once the runtime has written the period's
-    command (the board's writes counter moved) or at its cut (``EDGE_LEAD_FRACTION`` of a step
-    before the edge), whichever comes first, and ``clock_edge()`` publishes its samples at the
-    edge. The command a step integrates is the one it did before (the period's, written after
-    the last edge), so the dynamics and the lockstep runs are unchanged; a command written after
-    the cut reaches the next step instead (it had until the edge before, which a real HWTSP
-    board's -209801 would not allow either), counted in ``STATUS_LATE_COMMANDS``. A world whose
-    stage does not follow the board's output (``commands_written()`` None) steps right after the
-    edge. Behind the wall clock, steps run back to back, each published at once, as before.
+    sample, saw a wake-up lateness p99 of 0.3-0.5 T (issue 18). Here step n begins once sample
+    n - 1's edge has passed and the runtime has written the period's command (the board's writes
+    counter moved), or at its cut (``EDGE_LEAD_FRACTION`` of a step before edge n), whichever
+    comes later and first respectively; its sample is published as soon as it is computed and
+    the board shows it to the runtime's reads from its edge on (``SimDaq.clock_edges``: the
+    edges are this loop's grid in ``perf_counter_ns``, the clock every process shares). So the
+    loop wakes at the edge on its own core's clock, as a loop on a real board would, and only a
+    step that is not done by its edge delays it. The command a step integrates is the one it did
+    before (the period's, written after the last edge), so the dynamics and the lockstep runs are
+    unchanged; a command written after the cut reaches the next step instead (it had until the
+    edge before, which a real HWTSP board's -209801 would not allow either), counted in
+    ``STATUS_LATE_COMMANDS``. A world whose stage does not follow the board's output
+    (``commands_written()`` None) steps right after the last edge. Behind the wall clock, steps
+    run back to back, each shown at once; over ``resync_after_s`` behind, the grid moves.
     """
     world.hold_edges()
-    step_s = world.step_s
-    lead_s = EDGE_LEAD_FRACTION * step_s
-    late_edge_s = LATE_EDGE_FRACTION * step_s
-    pc = time.perf_counter
+    step_ns = round(world.step_s * 1e9)
+    lead_ns = round(EDGE_LEAD_FRACTION * step_ns)
+    late_ns = LATE_EDGE_FRACTION * step_ns
+    resync_ns = resync_after_s * 1e9
+    spin_ns = min(WORLD_SPIN_S, 0.5 * world.step_s) * 1e9
+    pc = time.perf_counter_ns
     written = world.commands_written
     seen = written()
     writing = False  # the last step had the runtime's command in time
-    max_lag = 0.0
+    max_lag_ns = 0
     t0 = pc()
+    world.clock_edges(t0, step_ns)
     n = 0
     while running(n):
         n += 1
-        edge = t0 + n * step_s
-        if seen is not None:  # wait for the period's command, up to the cut
-            cut = edge - lead_s
+        edge = t0 + n * step_ns
+        last_edge = edge - step_ns
+        # sample n - 1 is shown from its edge: step n waits for it (the runtime's command of the
+        # period comes after its read of n - 1), so the world is never more than one sample ahead
+        left = last_edge - pc()
+        if left > 0:
+            if pacing == "sleep" and left > spin_ns:
+                time.sleep((left - spin_ns) * 1e-9)
+            while pc() < last_edge:
+                pass
+        if seen is not None:  # then for the period's command, up to the cut
+            cut = edge - lead_ns
             now = written()
             while now == seen and pc() < cut:
                 now = written()
@@ -269,24 +286,19 @@ def _run_edge_paced(world: Any, running: Callable[[int], bool], pacing: str, spi
             seen = now
         world.service()
         world.step_next()
-        delay = edge - pc()
-        if delay > 0:
-            if pacing == "sleep" and delay > spin_s:
-                time.sleep(delay - spin_s)
-            while pc() < edge:
-                pass
-        elif delay < -resync_after_s:  # fell far behind (machine stalled): resynchronise, do not burst
-            t0 += -delay
+        world.clock_edge()  # published now, shown from its edge
+        lag = pc() - edge  # > 0: the sample came after its edge
+        world.service()
+        if lag > resync_ns:  # fell far behind (machine stalled): resynchronise, do not burst
+            t0 += lag
+            world.clock_edges(t0, step_ns)
             if status is not None:
                 status[STATUS_RESYNCS] += 1
-        world.clock_edge()
-        lag = pc() - edge  # the sample's lateness, a sleep's overshoot included
-        world.service()
         if status is not None:
-            if lag > max_lag:
-                max_lag = lag
-                status[STATUS_MAX_LAG_S] = max_lag
-            if lag > late_edge_s:
+            if lag > max_lag_ns:
+                max_lag_ns = lag
+                status[STATUS_MAX_LAG_S] = lag * 1e-9
+            if lag > late_ns:
                 status[STATUS_LATE_EDGES] += 1
             status[STATUS_FAULTS_FIRED] = len(world.faults.fired)
             status[STATUS_T_S] = world.t_s

@@ -17,6 +17,7 @@ Block layout (little-endian, ``BLOCK_SIZE`` bytes)::
     64    u32                   world seq (odd while writing)                      world
     72    u64                   sample clocks so far                               world
     80    f64 x 16              AI volts of the last sample clock                  world
+    216   u64, u64              the clock's edge 0 and period, ns (0: none)        world
     256   u32 x 6               overrun req, overrun code, underflow req,          world
                                 underflow code, late req, gone
     320   u32                   output seq (odd while writing)                     runtime
@@ -27,6 +28,12 @@ Block layout (little-endian, ``BLOCK_SIZE`` bytes)::
 The ring is the board's acquisition buffer, which buffered (finite, continuous) tasks read: row
 n is written before the counter says n, and a reader that finds the counter ``RING`` or more past
 the first row it read has read overwritten rows (DAQmx -200279).
+
+The clock (real time only, ``clock_edges``): sample n is the runtime's from edge 0 + n periods
+(``time.perf_counter_ns``, CLOCK_MONOTONIC, the same in every process), so the world may publish
+it before its edge; until then every read of the runtime's side gives sample n - 1 (its ring row),
+the world publishing at most one sample ahead. Period 0 (lockstep, and before the world's loop)
+shows each sample as it is published.
 
 A fault request is a counter the world raises; each ``SimNidaqmx`` keeps how many it has served.
 Each side writes only its own region, under a sequence lock (odd while writing; the reader
@@ -66,7 +73,7 @@ from drivers.daqmx import protocol as ch
 from sim_devices.twins.ethercat.shm_wire import _attach_untracked
 
 MAGIC = b"HDAQ"
-LAYOUT_VERSION = 2
+LAYOUT_VERSION = 3
 N_AI = 16
 N_AO = 4
 #: sample clocks the acquisition buffer holds (assumed: 0.1 s at 10 kHz; a DAQmx buffer is set per task)
@@ -81,6 +88,8 @@ _HEADER = struct.Struct("<4sIII")
 _WORLD = 64
 _COUNT = 72
 _AI = 80
+_EDGE0 = 216
+_PERIOD = 224
 _FAULTS = 256
 _OUT = 320
 _WRITES = 328
@@ -100,6 +109,8 @@ _FAULT_INDEX = {"overrun": _F_OVERRUN, "underflow": _F_UNDERFLOW, "late": _F_LAT
 _GONE_AT = _FAULTS // 4 + _F_GONE
 _OVERRUN_AT = _FAULTS // 4 + _F_OVERRUN
 _UNDERFLOW_AT = _FAULTS // 4 + _F_UNDERFLOW
+#: the clock's period as an index of the block's u64 view (the tasks test it on every read)
+_PERIOD_AT = _PERIOD // 8
 _CODES = 2**ch.ADC_BITS - 1
 
 def _daq_error(message: str, code: int) -> Exception:
@@ -248,6 +259,17 @@ class SimDaq:
         counter only grows, and an aligned 8-byte load is never torn on x86-64)."""
         return self._u64[_WRITES // 8]
 
+    def clock_edges(self, edge0_ns: int, period_ns: int) -> None:
+        """From now on sample n is shown from ``edge0_ns + n * period_ns`` (``perf_counter_ns``;
+        period 0: at once): the world may publish a sample before its edge."""
+        self._u64[_EDGE0 // 8] = edge0_ns
+        self._u64[_PERIOD_AT] = period_ns  # after edge 0: a reader that sees the period sees both
+
+    def _hidden(self, count: int) -> bool:
+        """Sample ``count`` was published before its clock edge, which has not come yet."""
+        period = self._u64[_PERIOD_AT]
+        return bool(period) and time.perf_counter_ns() < self._u64[_EDGE0 // 8] + count * period
+
     def tick(self) -> None:
         """One sample clock: the inputs set so far become the newest sample."""
         self._ticked += 1
@@ -297,7 +319,8 @@ class SimDaq:
     @property
     def sample_count(self) -> int:
         """Sample clocks so far (the counter alone: read every tick, so not the whole sample)."""
-        return _seq_read(self._buf, self._u32, _WORLD, _COUNT_ONLY, _COUNT)[0]
+        count = _seq_read(self._buf, self._u32, _WORLD, _COUNT_ONLY, _COUNT)[0]
+        return count - 1 if self._u64[_PERIOD_AT] and self._hidden(count) else count
 
     def sample(self, channels: int = N_AI) -> tuple[int, tuple[float, ...]]:
         """(sample clocks so far, the AI volts of the newest one: its first ``channels`` inputs).
@@ -305,7 +328,11 @@ class SimDaq:
         A task reads up to its highest input only: a shorter unpack, the same values.
         """
         body = _SAMPLES[channels] if 0 < channels < N_AI else _SAMPLE
-        return _seq_read(self._buf, self._u32, _WORLD, body, _COUNT)
+        got = _seq_read(self._buf, self._u32, _WORLD, body, _COUNT)
+        if self._u64[_PERIOD_AT] and self._hidden(got[0]):  # before its edge: the one before, from the ring
+            count = got[0] - 1
+            return count, _ROW.unpack_from(self._buf, _RING + (count % RING) * _ROW_BYTES)[:len(got[1])]
+        return got
 
     def history(self, first: int, last: int) -> list[tuple[float, ...]]:
         """The AI volts of sample clocks ``first`` .. ``last`` (both included) from the ring.

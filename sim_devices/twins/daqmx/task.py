@@ -56,6 +56,7 @@ from sim_devices.twins.daqmx.board import (
     _COUNT,
     _GONE_AT,
     _OVERRUN_AT,
+    _PERIOD_AT,
     _UNDERFLOW_AT,
     _SAMPLE,
     _SAMPLES,
@@ -255,6 +256,8 @@ class SimTask:
         api = self._api
         board = api.board
         count, ai = _seq_read(board._buf, board._u32, _WORLD, self._sample_body, _COUNT)  # board.sample(self._ai_span)
+        if board._u64[_PERIOD_AT] and board._hidden(count):  # published ahead of its clock edge: not yet
+            count, ai = board.sample(self._ai_span)
         if count == self._start_count and api.realtime and self._mode == _HWTSP:
             count, ai = api._wait_beyond(self._start_count, timeout, self)
         if count > self._delivered:  # type: ignore[operator] - set by start(), which every read runs first
