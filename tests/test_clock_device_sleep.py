@@ -44,18 +44,24 @@ def test_the_wait_sleeps_to_the_spin_before_the_expected_sample() -> None:
     dev = CrystalDevice()
     c = DeviceClock(PERIOD_S, dev.wait, spin_fraction=0.25)
     c.start()
-    woke: list[int] = []
+    expected: list[float | None] = []
     for _ in range(20):
+        # the sample the clock's grid expects next, as the clock itself computes it before its sleep
+        grid0 = c._grid0_ns
+        expected.append(None if grid0 is None else grid0 + (c._samples + 1) * PERIOD_NS)
         c.wait()
-        woke.append(time.perf_counter_ns())
         c.tick_done()
     # every call after the first came after the clock's sleep: no earlier than a quarter period
-    # before the sample its grid expected (the sample after the previous wake). time.sleep never
-    # returns early, so this holds on any machine; without the sleep each call would come right
-    # after the previous tick, three quarters of a period earlier.
+    # before the sample its grid expected. time.sleep never returns early, so this holds on any
+    # machine, however late a wake was (the expectation is the clock's, not the test's idea of
+    # which slot a delayed wake belonged to: beside a CPU hog that idea was a slot off); without
+    # the sleep each call would come right after the previous tick, three quarters of a period
+    # earlier.
     for k in range(1, 20):
-        expected = dev.slot_ns((woke[k - 1] - dev.t0_ns + PERIOD_NS // 2) // PERIOD_NS + 1)
-        assert dev.entered_ns[k] >= expected - PERIOD_NS // 4 - 20_000, f"call {k} did not sleep first"
+        due = expected[k]
+        assert due is not None
+        assert dev.entered_ns[k] >= due - PERIOD_NS // 4 - 1_000, f"call {k} did not sleep first"
+        assert due >= dev.slot_ns(1)  # the grid is the device's, not ahead of it
 
 
 def _recorded_sleeps(monkeypatch: pytest.MonkeyPatch) -> list[float]:
