@@ -246,6 +246,18 @@ def test_world_killed_is_a_device_fault_that_names_the_world(daemon) -> None:
     assert "the simulated world process is gone" in d.stderr, d.stderr
 
 
+def test_world_stopped_is_a_device_fault_that_names_the_world_within_the_bound(daemon) -> None:
+    """A world frozen by SIGSTOP cannot report its own lag: the fault says it is stopped, and the
+    daemon still ends (the world killed after its stop's bound), exit 3, its recording finished."""
+    d = daemon()
+    world = d.child("hil-world")
+    os.kill(world, signal.SIGSTOP)
+    assert d.finish(30.0) == 3, d.stderr
+    assert f"the simulated world process (pid {world}) is stopped" in d.stderr, d.stderr
+    assert _wait_gone(world, 5.0)
+    assert mcap_finished(d.record)
+
+
 def test_control_process_stalled_is_a_fault_that_says_the_loop_stalled(daemon) -> None:
     d = daemon()
     os.kill(d.proc.pid, signal.SIGSTOP)

@@ -88,6 +88,15 @@ def drive_limits(cfg: RigConfig) -> AxisLimits:
                       max_speed_m_per_s=s.max_speed_m_per_s * DRIVE_SPEED_MARGIN, max_torque_permille=permille)
 
 
+def _stopped(pid: int) -> bool:
+    """The process is stopped or traced (``/proc/<pid>/stat`` state T or t); False where unreadable."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] in ("T", "t")
+    except (OSError, IndexError):
+        return False
+
+
 class Rig:
     """The devices of one rig, opened (``bring_up`` enables them), plus the simulated world if any."""
 
@@ -255,6 +264,9 @@ class Rig:
         alive = self._proc is not None and self._proc.is_alive()
         if not alive:
             return f"; the simulated world process is gone (exit status {self._proc.exitcode if self._proc else None})"
+        if _stopped(self._proc.pid):  # it cannot say so itself: its status stands still
+            return (f"; the simulated world process (pid {self._proc.pid}) is stopped (a SIGSTOP, a terminal's "
+                    f"job control, a debugger): the machine, not the controller, was late")
         if lag < WORLD_LAG_REPORT_S and not resyncs:
             return ""
         return (f"; the simulated world itself fell up to {lag * 1e3:.1f} ms behind the wall clock "
