@@ -190,7 +190,7 @@ def run_world_process(
         # the runtime may report the real-time outcomes with its own, and the edge counts (STATUS_LATE_*)
         conn.send({"endpoints": world.endpoints, "realtime": granted, "edge_paced": world.edge_paced})
         if world.edge_paced:
-            _run_edge_paced(world, running, pacing, resync_after_s, status)
+            _run_edge_paced(world, running, pacing, spin_s, resync_after_s, status)
             return
         t0 = time.perf_counter()
         n = 0
@@ -222,8 +222,8 @@ def run_world_process(
         conn.close()
 
 
-def _run_edge_paced(world: Any, running: Callable[[int], bool], pacing: str, resync_after_s: float,
-                    status: Any) -> None:
+def _run_edge_paced(world: Any, running: Callable[[int], bool], pacing: str, spin_s: float,
+                    resync_after_s: float, status: Any) -> None:
     """The steps of an edge-paced world: each computed ahead of its clock edge, shown from the edge.
 
     A DAQ board samples at its clock's edge, and the sample is there at once; the world's Python
@@ -249,7 +249,7 @@ def _run_edge_paced(world: Any, running: Callable[[int], bool], pacing: str, res
     lead_ns = round(EDGE_LEAD_FRACTION * step_ns)
     late_ns = LATE_EDGE_FRACTION * step_ns
     resync_ns = resync_after_s * 1e9
-    spin_ns = min(WORLD_SPIN_S, 0.5 * world.step_s) * 1e9
+    spin_ns = spin_s * 1e9
     pc = time.perf_counter_ns
     written = world.commands_written
     seen = written()

@@ -43,6 +43,7 @@ class MasterWatchdog:
             sync_timeout_s: The SYNC window's floor: no SYNC for this long, or for ``SYNC_LOSS_PERIODS``
                 x 0x1006 when that is longer, is a lost master, s.
         """
+        self._cycle_us = 0
         self.sync_timeout_s = float(sync_timeout_s)
         self.trips: list[str] = []  #: losses reacted to (for tests)
         self.reset()
@@ -97,9 +98,8 @@ class MasterWatchdog:
 
     @cycle_us.setter
     def cycle_us(self, value: int) -> None:
-        # the window is formed at each write of its terms, not at every world step's check
         self._cycle_us = value
-        self._sync_window_s = max(self._sync_timeout_s, SYNC_LOSS_PERIODS * value * 1e-6)
+        self._form_window()
 
     @property
     def sync_timeout_s(self) -> float:
@@ -109,7 +109,11 @@ class MasterWatchdog:
     @sync_timeout_s.setter
     def sync_timeout_s(self, value: float) -> None:
         self._sync_timeout_s = value
-        self._sync_window_s = max(value, SYNC_LOSS_PERIODS * getattr(self, "_cycle_us", 0) * 1e-6)
+        self._form_window()
+
+    def _form_window(self) -> None:
+        # formed at each write of its terms, not at every world step's check
+        self._sync_window_s = max(self._sync_timeout_s, SYNC_LOSS_PERIODS * self._cycle_us * 1e-6)
 
     def check(self, t_s: float) -> str | None:
         """A new loss at ``t_s`` (its reason, once), or None."""

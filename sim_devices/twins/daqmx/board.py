@@ -265,10 +265,10 @@ class SimDaq:
         self._u64[_EDGE0 // 8] = edge0_ns
         self._u64[_PERIOD_AT] = period_ns  # after edge 0: a reader that sees the period sees both
 
-    def _hidden(self, count: int) -> bool:
-        """Sample ``count`` was published before its clock edge, which has not come yet."""
-        period = self._u64[_PERIOD_AT]
-        return bool(period) and time.perf_counter_ns() < self._u64[_EDGE0 // 8] + count * period
+    def _hidden(self, count: int, period: int) -> bool:
+        """Sample ``count`` was published before its clock edge, which has not come yet (``period``:
+        the block's, read by the caller, which tests it first: 0 in lockstep, no clock read then)."""
+        return time.perf_counter_ns() < self._u64[_EDGE0 // 8] + count * period
 
     def tick(self) -> None:
         """One sample clock: the inputs set so far become the newest sample."""
@@ -320,7 +320,8 @@ class SimDaq:
     def sample_count(self) -> int:
         """Sample clocks so far (the counter alone: read every tick, so not the whole sample)."""
         count = _seq_read(self._buf, self._u32, _WORLD, _COUNT_ONLY, _COUNT)[0]
-        return count - 1 if self._u64[_PERIOD_AT] and self._hidden(count) else count
+        period = self._u64[_PERIOD_AT]
+        return count - 1 if period and self._hidden(count, period) else count
 
     def sample(self, channels: int = N_AI) -> tuple[int, tuple[float, ...]]:
         """(sample clocks so far, the AI volts of the newest one: its first ``channels`` inputs).
@@ -329,7 +330,8 @@ class SimDaq:
         """
         body = _SAMPLES[channels] if 0 < channels < N_AI else _SAMPLE
         got = _seq_read(self._buf, self._u32, _WORLD, body, _COUNT)
-        if self._u64[_PERIOD_AT] and self._hidden(got[0]):  # before its edge: the one before, from the ring
+        period = self._u64[_PERIOD_AT]
+        if period and self._hidden(got[0], period):  # before its edge: the one before, from the ring
             count = got[0] - 1
             return count, _ROW.unpack_from(self._buf, _RING + (count % RING) * _ROW_BYTES)[:len(got[1])]
         return got

@@ -256,7 +256,8 @@ class SimTask:
         api = self._api
         board = api.board
         count, ai = _seq_read(board._buf, board._u32, _WORLD, self._sample_body, _COUNT)  # board.sample(self._ai_span)
-        if board._u64[_PERIOD_AT] and board._hidden(count):  # published ahead of its clock edge: not yet
+        period = board._u64[_PERIOD_AT]
+        if period and board._hidden(count, period):  # published ahead of its clock edge: not yet
             count, ai = board.sample(self._ai_span)
         if count == self._start_count and api.realtime and self._mode == _HWTSP:
             count, ai = api._wait_beyond(self._start_count, timeout, self)
